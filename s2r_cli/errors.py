@@ -1,0 +1,68 @@
+"""The one exception hierarchy of s2r.
+
+Every error a user can cause (bad input, bad config, unreachable target, robot not answering)
+is an :class:`S2RError`. The CLI maps it to one red line and exit code 1 in one place
+(``s2r_cli.cli.app``); anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+
+class S2RError(Exception):
+    """Root of every error s2r reports to the user as one line."""
+
+
+class ConfigError(S2RError):
+    """A configuration file, key or value is wrong."""
+
+
+class InputError(S2RError):
+    """A command-line argument or an input folder is wrong."""
+
+
+class EpisodeFileError(S2RError):
+    """An expert episode file, manifest or expert set is missing, corrupt or inconsistent."""
+
+
+class BagError(S2RError):
+    """A rosbag2 recording is missing, corrupt, or lacks a topic."""
+
+
+class SessionError(S2RError):
+    """A replay/evaluation session folder is missing, corrupt or belongs to another session."""
+
+
+class PoseError(S2RError):
+    """A pose or quaternion is not finite or not normalisable."""
+
+
+class SafetyError(S2RError):
+    """A target violates the safety envelope; nothing was moved."""
+
+
+class UnreachableError(SafetyError):
+    """Inverse kinematics found no solution within joint limits."""
+
+
+class BackendError(S2RError):
+    """A robot backend failed: connection refused, camera missing, motion aborted."""
+
+
+class PolicyError(S2RError):
+    """A policy could not be loaded, did not answer, or returned an invalid chunk."""
+
+
+class ExportError(S2RError):
+    """A dataset export failed."""
+
+
+def choices(options: Iterable[object]) -> str:
+    """Format valid options for an error message: ``'a', 'b' or 'c'``."""
+    items = [repr(str(o)) for o in options]
+    if not items:
+        return "(none)"
+    if len(items) == 1:
+        return items[0]
+    return ", ".join(items[:-1]) + " or " + items[-1]

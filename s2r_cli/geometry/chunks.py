@@ -37,7 +37,9 @@ def check_chunk(chunk: ArrayLike, what: str = "chunk") -> NDArray[np.float64]:
     out = arr.copy()
     out[:, 3:7] = check_unit_quat(arr[:, 3:7], f"{what} rotation delta")
     if not np.all(np.isin(arr[:, 7], (0.0, 1.0))):
-        raise PoseError(f"{what}: gripper values must be 0 (open) or 1 (closed), got {sorted(set(arr[:, 7].tolist()))}")
+        raise PoseError(
+            f"{what}: gripper values must be 0 (open) or 1 (closed), got {sorted(set(arr[:, 7].tolist()))}"
+        )
     return out
 
 
@@ -72,7 +74,9 @@ def chain_open_loop(T_base_start: ArrayLike, chunks: ArrayLike) -> TargetChunk:
     return TargetChunk(np.concatenate(poses), np.concatenate(grips))
 
 
-def actions_from_path(T_base_start: ArrayLike, T_base_path: ArrayLike, gripper: ArrayLike) -> NDArray[np.float64]:
+def actions_from_path(
+    T_base_start: ArrayLike, T_base_path: ArrayLike, gripper: ArrayLike
+) -> NDArray[np.float64]:
     """The actions whose ``chunk2traj`` from ``T_base_start`` reproduces ``T_base_path`` ``(N, 7)``."""
     path = check_pose(T_base_path, "path")
     grip = np.asarray(gripper, dtype=np.float64)

@@ -24,7 +24,9 @@ UNIT_TOLERANCE = 1e-3
 def _finite(a: ArrayLike, what: str, shape_tail: tuple[int, ...]) -> Array:
     arr = np.asarray(a, dtype=np.float64)
     if arr.shape[-len(shape_tail) :] != shape_tail:
-        raise PoseError(f"{what}: expected shape (..., {', '.join(map(str, shape_tail))}), got {arr.shape}")
+        raise PoseError(
+            f"{what}: expected shape (..., {', '.join(map(str, shape_tail))}), got {arr.shape}"
+        )
     if not np.all(np.isfinite(arr)):
         raise PoseError(f"{what}: contains NaN or inf: {arr.tolist()}")
     return arr
@@ -45,7 +47,9 @@ def check_unit_quat(q: ArrayLike, what: str = "quaternion", tol: float = UNIT_TO
     arr = _finite(q, what, (4,))
     norm = np.linalg.norm(arr, axis=-1)
     if np.any(np.abs(norm - 1.0) > tol):
-        raise PoseError(f"{what}: not a unit quaternion (norm {np.max(np.abs(norm)):.6g}, expected 1 ± {tol})")
+        raise PoseError(
+            f"{what}: not a unit quaternion (norm {np.max(np.abs(norm)):.6g}, expected 1 ± {tol})"
+        )
     return normalize_quat(arr, what)
 
 
@@ -200,7 +204,9 @@ def interpolate(
     Returns an ``(n, 7)`` array with ``n >= 1``; ``n = 1`` (just ``b``) when the poses are close.
     """
     if not max_step_m > 0 or not max_step_rad > 0:
-        raise PoseError(f"interpolation step must be positive, got {max_step_m} m / {max_step_rad} rad")
+        raise PoseError(
+            f"interpolation step must be positive, got {max_step_m} m / {max_step_rad} rad"
+        )
     a = check_pose(T_base_a, "interpolation start")
     b = check_pose(T_base_b, "interpolation end")
     dist_m = float(np.linalg.norm(b[:3] - a[:3]))

@@ -1,0 +1,55 @@
+# s2r — everyday commands. `make demo` and `make test` install first when needed.
+PY      ?= python3.11
+VENV    ?= .venv
+BIN     := $(VENV)/bin
+STAMP   := $(VENV)/.s2r-installed
+DEMO    ?= demo
+N_DEMO  ?= 2
+export MUJOCO_GL ?= egl
+export LP_NUM_THREADS ?= 1
+
+.PHONY: install demo test test-fast lint format bench docs clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q -e '.[lerobot,dev]'
+	touch $(STAMP)
+
+# The main job on the embedded defaults: experts in PyBullet, calibrate + replay them on the
+# embedded lab (franky -> franky-sim), a sim baseline replay, LeRobot export, gap report.
+demo: install
+	$(BIN)/s2r generate-experts --n-per-task $(N_DEMO) --out $(DEMO)/experts --resume
+	$(BIN)/s2r calibrate --experts $(DEMO)/experts --episode 0 --backend lab
+	$(BIN)/s2r replay --experts $(DEMO)/experts --backend lab --out $(DEMO)/runs/lab --resume
+	$(BIN)/s2r replay --experts $(DEMO)/experts --backend sim --out $(DEMO)/runs/sim --resume
+	$(BIN)/s2r export-lerobot $(DEMO)/runs/lab --out $(DEMO)/datasets/lab --repo-id local/s2r_demo_lab --resume
+	$(BIN)/s2r gap-report --experts $(DEMO)/experts --session $(DEMO)/runs/lab --baseline $(DEMO)/runs/sim --out $(DEMO)/reports/lab
+
+# Every test, the slow end-to-end ones included (that is what CI runs).
+test: install
+	$(BIN)/python -m pytest -q -p no:cacheprovider --timeout=1200
+
+# The fast default set while developing.
+test-fast: install
+	$(BIN)/python -m pytest -q -m "not slow" --timeout=300
+
+lint: install
+	$(BIN)/ruff check s2r_cli tests bench
+	$(BIN)/ruff format --check s2r_cli tests bench
+	$(BIN)/mypy
+
+format: install
+	$(BIN)/ruff format s2r_cli tests bench
+	$(BIN)/ruff check --fix s2r_cli tests bench
+
+bench: install
+	@for f in bench/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
+
+docs: install
+	$(BIN)/python scripts/gen_cli_docs.py > docs/cli.md
+
+clean:
+	rm -rf $(DEMO) .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,6 @@
+# defaults of s2r_cli.config.LabConfig; edit here or override with --set lab.KEY=VALUE
+host: 127.0.0.1
+placement_error_std_m: 0.012
+placement_error_max_m: 0.034
+pointing_height_m: 0.08
+seed: 0

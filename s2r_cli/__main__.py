@@ -1,0 +1,3 @@
+from s2r_cli.cli.app import main
+
+main()

@@ -1,0 +1,1 @@
+"""The thin command-line layer: parse, build a config, call one engine function, render."""

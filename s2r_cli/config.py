@@ -1,0 +1,276 @@
+"""Typed configuration: defaults in code, ``configs/*.yaml``, ``--config FILE``, ``--set key=value``.
+
+Precedence, lowest first: the defaults of these models; the YAML files of the repository's
+``configs/`` folder (one file per section, e.g. ``configs/executor.yaml``, when run from a
+checkout); a ``--config FILE`` holding any sections; ``--set dotted.key=value`` overrides.
+Every model forbids unknown keys, and the error lists the valid ones.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from s2r_cli.errors import ConfigError, choices
+
+Vec3 = tuple[float, float, float]
+
+#: The repository's configuration folder (present in a source checkout / editable install).
+REPO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
+
+
+class RobotConfig(_Section):
+    """The FR3 and its hand. Joint limits are the franka_description values in ``kinematics``."""
+
+    tcp_offset_m: float = Field(0.1034, gt=0, description="hand TCP along flange z")
+    tcp_yaw_rad: float = -math.pi / 4
+    ready_q_rad: tuple[float, float, float, float, float, float, float] = (
+        0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4,
+    )  # fmt: skip
+    gripper_open_width_m: float = Field(0.08, ge=0, le=0.08)
+    gripper_closed_width_m: float = Field(0.0, ge=0, le=0.08)
+    gripper_force_n: float = Field(20.0, gt=0)
+    gripper_speed_m_s: float = Field(0.1, gt=0)
+
+
+class ExecutorConfig(_Section):
+    """How targets become motion (paper Sec. III-B)."""
+
+    kind: Literal["joint", "cartesian"] = "joint"
+    max_step_m: float = Field(0.01, gt=0, le=0.05, description="Cartesian interpolation step")
+    max_step_rad: float = Field(0.1, gt=0, le=0.5)
+    dynamics_factor: float = Field(0.3, gt=0, le=1.0, description="speed/acceleration scale")
+
+
+class SafetyConfig(_Section):
+    """The envelope checked for a whole episode before anything moves."""
+
+    workspace_min_m: Vec3 = (0.15, -0.45, 0.0)
+    workspace_max_m: Vec3 = (0.75, 0.45, 0.70)
+    min_height_above_table_m: float = Field(0.012, ge=0)
+    max_step_per_action_m: float = Field(0.05, gt=0)
+    max_rotation_per_action_rad: float = Field(0.35, gt=0)
+    max_speed_m_s: float = Field(0.5, gt=0)
+    joint_margin_rad: float = Field(0.02, ge=0)
+
+
+class CubeConfig(_Section):
+    name: str
+    rgba: tuple[float, float, float, float]
+
+
+class SceneConfig(_Section):
+    """Table, cubes. World origin = robot base on the table top (z = 0)."""
+
+    table_x_m: tuple[float, float] = (-0.2, 1.0)
+    table_y_m: tuple[float, float] = (-0.7, 0.7)
+    table_friction: float = Field(0.5, gt=0)
+    cube_size_m: float = Field(0.05, gt=0)
+    cube_mass_kg: float = Field(0.1, gt=0)
+    cube_friction: float = Field(0.5, gt=0)
+    cubes: tuple[CubeConfig, ...] = (
+        CubeConfig(name="red", rgba=(0.85, 0.1, 0.1, 1.0)),
+        CubeConfig(name="blue", rgba=(0.1, 0.2, 0.85, 1.0)),
+    )
+
+
+class CameraConfig(_Section):
+    """The fixed RGB camera (base frame). The paper used 1000x1000."""
+
+    name: str = "front"
+    eye_m: Vec3 = (1.25, 0.0, 0.65)
+    target_m: Vec3 = (0.45, 0.0, 0.0)
+    up: Vec3 = (0.0, 0.0, 1.0)
+    fov_deg: float = Field(50.0, gt=5, lt=170)
+    width: int = Field(256, ge=16, le=4096)
+    height: int = Field(256, ge=16, le=4096)
+
+
+class TasksConfig(_Section):
+    """Sampling regions and the success rule of the push tasks ("left" is +y)."""
+
+    region_x_m: tuple[float, float] = (0.40, 0.60)
+    region_y_m: tuple[float, float] = (-0.20, 0.20)
+    push_distance_m: float = Field(0.12, gt=0, description="commanded cube displacement")
+    success_distance_m: float = Field(0.06, gt=0, description="min displacement the commanded way")
+    max_lateral_drift_m: float = Field(0.05, gt=0)
+    other_cube_max_motion_m: float = Field(0.01, gt=0)
+    min_clearance_m: float = Field(0.10, gt=0, description="other cube to the push corridor")
+
+
+class ExpertConfig(_Section):
+    """The scripted expert: m chunks of k actions, and its key heights."""
+
+    m_chunks: int = Field(8, ge=1)
+    k_actions: int = Field(8, ge=1)
+    approach_z_m: float = Field(0.12, gt=0)
+    push_z_m: float = Field(0.025, gt=0)
+    retract_z_m: float = Field(0.15, gt=0)
+    standoff_m: float = Field(0.05, gt=0, description="TCP behind the cube centre before pushing")
+    max_attempts: int = Field(20, ge=1, description="resamples per episode until sim success")
+
+
+class SimConfig(_Section):
+    """PyBullet physics and control."""
+
+    time_step_s: float = Field(1.0 / 240.0, gt=0)
+    control_rate_hz: float = Field(100.0, gt=0)
+    solver_iterations: int = Field(50, ge=1)
+
+
+class LabConfig(_Section):
+    """The embedded lab (franky-sim / MuJoCo) and its operator."""
+
+    host: str = "127.0.0.1"
+    placement_error_std_m: float = Field(0.012, ge=0, description="per-axis operator error")
+    placement_error_max_m: float = Field(0.034, ge=0, description="paper's bound")
+    pointing_height_m: float = Field(0.08, gt=0)
+    seed: int = 0
+
+
+class RecordingConfig(_Section):
+    state_rate_hz: float = Field(100.0, ge=100.0)
+    image_every_action: bool = True
+
+
+class MetricsConfig(_Section):
+    spacing_m: float = Field(0.002, gt=0, description="arc-length resampling step")
+    contact_z_m: float = Field(0.05, description="z threshold: reaching above, contact below")
+
+
+class Config(_Section):
+    """The whole configuration of a run; saved in every manifest, session and bag."""
+
+    robot: RobotConfig = RobotConfig()
+    executor: ExecutorConfig = ExecutorConfig()
+    safety: SafetyConfig = SafetyConfig()
+    scene: SceneConfig = SceneConfig()
+    camera: CameraConfig = CameraConfig()
+    tasks: TasksConfig = TasksConfig()
+    expert: ExpertConfig = ExpertConfig()
+    sim: SimConfig = SimConfig()
+    lab: LabConfig = LabConfig()
+    recording: RecordingConfig = RecordingConfig()
+    metrics: MetricsConfig = MetricsConfig()
+
+    @field_validator("scene")
+    @classmethod
+    def _two_distinct_cubes(cls, v: SceneConfig) -> SceneConfig:
+        names = [c.name for c in v.cubes]
+        if len(set(names)) != len(names):
+            raise ValueError(f"cube names must be distinct, got {names}")
+        return v
+
+
+SECTIONS: tuple[str, ...] = tuple(Config.model_fields)
+
+
+def _read_yaml(path: Path) -> dict[str, Any]:
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: config file not found") from None
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping of sections, got {type(data).__name__}")
+    return data
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _parse_override(item: str) -> tuple[list[str], Any]:
+    if "=" not in item:
+        raise ConfigError(
+            f"--set {item!r}: expected dotted.key=value, e.g. executor.max_step_m=0.005"
+        )
+    key, raw = item.split("=", 1)
+    parts = key.strip().split(".")
+    if len(parts) < 2 or not all(parts):
+        raise ConfigError(
+            f"--set {item!r}: expected section.key=value with section one of {choices(SECTIONS)}"
+        )
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError:
+        value = raw
+    return parts, value
+
+
+def _check_keys(data: dict[str, Any], model: type[BaseModel], where: str, prefix: str = "") -> None:
+    """Reject unknown keys with the valid ones listed (before pydantic, for a better message)."""
+    for key, value in data.items():
+        fields = model.model_fields
+        if key not in fields:
+            raise ConfigError(
+                f"{where}: unknown key {prefix + key!r}; valid keys: {choices(fields)}"
+            )
+        ann = fields[key].annotation
+        if isinstance(value, dict) and isinstance(ann, type) and issubclass(ann, BaseModel):
+            _check_keys(value, ann, where, f"{prefix}{key}.")
+
+
+def load_config(
+    config_file: Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    config_dir: Path | None = REPO_CONFIG_DIR,
+) -> Config:
+    """Build the validated :class:`Config` (see the module docstring for the precedence)."""
+    data: dict[str, Any] = {}
+    if config_dir is not None and config_dir.is_dir():
+        for section in SECTIONS:
+            path = config_dir / f"{section}.yaml"
+            if path.exists():
+                data = _merge(data, {section: _read_yaml(path)})
+                _check_keys(data, Config, str(path))
+    if config_file is not None:
+        file_data = _read_yaml(Path(config_file))
+        _check_keys(file_data, Config, str(config_file))
+        data = _merge(data, file_data)
+    for item in overrides:
+        parts, value = _parse_override(item)
+        nested: dict[str, Any] = {parts[-1]: value}
+        for part in reversed(parts[:-1]):
+            nested = {part: nested}
+        _check_keys(nested, Config, f"--set {item}")
+        data = _merge(data, nested)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise ConfigError(f"config value {loc}: {err['msg']} (got {err.get('input')!r})") from None
+
+
+def config_from_dict(data: dict[str, Any], where: str) -> Config:
+    """Rebuild a saved config (manifest, session); errors name ``where``."""
+    try:
+        _check_keys(data, Config, where)
+        return Config.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        loc = ".".join(str(p) for p in err["loc"])
+        raise ConfigError(f"{where}: config value {loc}: {err['msg']}") from None
+
+
+def dump_section_yaml(config: Config, section: str) -> str:
+    """YAML text of one section (used to write ``configs/*.yaml`` and in docs)."""
+    return yaml.safe_dump(config.model_dump(mode="json")[section], sort_keys=False)

@@ -1,0 +1,137 @@
+"""The executor every backend shares: targets -> checked plan -> motion (paper Sec. III-B).
+
+:meth:`Executor.plan` does all the thinking before anything moves: Cartesian interpolation at
+``<= max_step_m`` between consecutive targets, IK for every interpolated pose (warm-started,
+within joint limits), and the safety envelope. :meth:`Executor.run` then only sends motions:
+per action, a gripper change first if ``g`` differs from the current state (the arm pauses while
+the gripper moves), then the motion to the action's target, either as joint waypoints
+(``kind="joint"``: IK + joint position control) or as absolute Cartesian waypoints
+(``kind="cartesian"``: the robot's own Cartesian controller, e.g. franky's).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from s2r_cli.backends.base import RobotDriver, StateListener
+from s2r_cli.config import ExecutorConfig, SafetyConfig
+from s2r_cli.errors import S2RError, SafetyError
+from s2r_cli.geometry.chunks import TargetChunk
+from s2r_cli.geometry.pose import check_pose, interpolate
+from s2r_cli.kinematics import FR3Kinematics
+from s2r_cli.safety import check_action_steps, check_poses_in_workspace, check_speed
+
+F64 = NDArray[np.float64]
+
+#: Largest joint change between two consecutive interpolated poses before we call it an IK jump.
+MAX_JOINT_JUMP_RAD = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class ActionPlan:
+    """One action, ready to send: its target, gripper state and the dense path to it."""
+
+    index: int
+    T_base_target: F64  # (7,)
+    gripper_closed: bool
+    gripper_change: bool
+    T_base_path: F64  # (n, 7) interpolated poses, ending at the target
+    q_path_rad: F64  # (n, 7) IK of T_base_path
+
+
+@dataclass(frozen=True, eq=False)
+class Plan:
+    actions: tuple[ActionPlan, ...]
+    q_end_rad: F64
+
+    @property
+    def n_waypoints(self) -> int:
+        return sum(len(a.q_path_rad) for a in self.actions)
+
+
+ActionHook = Callable[[ActionPlan], None]
+
+
+class Interrupted(S2RError):
+    """Execution stopped on request (Ctrl-C) between two actions."""
+
+
+class Executor:
+    """Shared by ``sim``, ``lab`` and ``fr3``; only the driver changes."""
+
+    def __init__(self, kin: FR3Kinematics, config: ExecutorConfig, safety: SafetyConfig) -> None:
+        self.kin = kin
+        self.config = config
+        self.safety = safety
+        check_speed(config, safety)
+
+    @property
+    def name(self) -> str:
+        return self.config.kind
+
+    def plan(
+        self,
+        T_base_start: F64,
+        q_start_rad: F64,
+        targets: TargetChunk,
+        gripper_closed_start: bool,
+        first_index: int = 0,
+        label: str = "target",
+    ) -> Plan:
+        """Interpolate, solve IK and check the envelope for all ``targets``; raises
+        :class:`SafetyError` (or its subclass ``UnreachableError``) before anything moves."""
+        start = check_pose(T_base_start, "start pose")
+        goal = check_pose(targets.T_base_tcp, label)
+        check_action_steps(start, goal, self.safety)
+        check_poses_in_workspace(goal, self.safety, label)
+        actions: list[ActionPlan] = []
+        prev_T, q = start, np.asarray(q_start_rad, dtype=np.float64)
+        closed = gripper_closed_start
+        for i, (T_goal, g) in enumerate(zip(goal, targets.gripper, strict=True)):
+            idx = first_index + i
+            path = interpolate(prev_T, T_goal, self.config.max_step_m, self.config.max_step_rad)
+            check_poses_in_workspace(path, self.safety, f"interpolated path of action {idx}:")
+            try:
+                q_path = self.kin.ik_path(path, q)
+            except SafetyError as exc:
+                raise type(exc)(f"action {idx}: {exc}") from None
+            jumps = np.abs(np.diff(np.vstack([q[None], q_path]), axis=0)).max()
+            if jumps > MAX_JOINT_JUMP_RAD:
+                raise SafetyError(
+                    f"action {idx}: IK jumps {jumps:.2f} rad between waypoints (> {MAX_JOINT_JUMP_RAD})"
+                )
+            margin = self.safety.joint_margin_rad
+            if not all(self.kin.within_limits(qi, margin) for qi in q_path):
+                raise SafetyError(f"action {idx}: joints within {margin} rad of the FR3 limits")
+            want_closed = bool(g >= 0.5)
+            actions.append(
+                ActionPlan(idx, T_goal.copy(), want_closed, want_closed != closed, path, q_path)
+            )
+            closed, prev_T, q = want_closed, T_goal, q_path[-1]
+        return Plan(tuple(actions), q)
+
+    def run(
+        self,
+        driver: RobotDriver,
+        plan: Plan,
+        listener: StateListener | None = None,
+        on_action_start: ActionHook | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> None:
+        """Send the plan to ``driver``; ``on_action_start`` runs before each action (the recorder
+        logs the target and grabs a camera frame there)."""
+        for action in plan.actions:
+            if should_stop is not None and should_stop():
+                raise Interrupted(f"stopped before action {action.index}")
+            if on_action_start is not None:
+                on_action_start(action)
+            if action.gripper_change:
+                driver.set_gripper(action.gripper_closed, listener)
+            if self.config.kind == "joint":
+                driver.move_joints(action.q_path_rad, listener)
+            else:
+                driver.move_cartesian(action.T_base_path[-1:], listener)

@@ -1,0 +1,327 @@
+"""``s2r generate-experts``: scripted push experts executed in PyBullet, one file per episode.
+
+Work is split by episode id (see :mod:`s2r_cli.expert_set`); each worker process owns one
+PyBullet world and writes finished episodes itself (atomically), the parent keeps the manifest.
+An episode is planned, executed and judged; a failed attempt resamples the scene from the
+episode's own random stream, up to ``expert.max_attempts`` times, and only successful episodes
+are saved.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from s2r_cli import __version__
+from s2r_cli.backends.sim import SimBackend
+from s2r_cli.config import Config
+from s2r_cli.episodes import ExpertEpisode, episode_filename, load_episode, save_episode
+from s2r_cli.errors import EpisodeFileError, InputError, S2RError
+from s2r_cli.executor import Executor
+from s2r_cli.expert import ScriptedPusher
+from s2r_cli.expert_set import (
+    MANIFEST,
+    EpisodeSpec,
+    Manifest,
+    ManifestEntry,
+    Shard,
+    episode_specs,
+    read_manifest,
+)
+from s2r_cli.kinematics import FR3Kinematics
+from s2r_cli.open_loop import plan_open_loop
+from s2r_cli.sim_params import sim_params_from_config
+from s2r_cli.tasks import Task, judge_success, sample_scene
+from s2r_cli.trace import TraceRecorder
+
+
+@dataclass(frozen=True)
+class EpisodeOutcome:
+    episode_id: int
+    task: str
+    success: bool
+    attempts: int
+    successes: int  # successful attempts (1 if kept)
+    path_length_m: float
+    wall_s: float
+    reason: str
+
+
+@dataclass(frozen=True)
+class GenerationSummary:
+    out: Path
+    outcomes: tuple[EpisodeOutcome, ...]
+    skipped: int  # already present (resume)
+    wall_s: float
+
+
+class ExpertGenerator:
+    """One PyBullet world + executor + expert; generates episodes by spec."""
+
+    def __init__(self, config: Config, images: bool) -> None:
+        self.config = config
+        self.images = images
+        self.kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
+        self.executor = Executor(self.kin, config.executor, config.safety)
+        self.pusher = ScriptedPusher(config.expert, config.tasks, config.scene)
+        self.backend = SimBackend(sim_params_from_config(config))
+        self.q_ready = np.asarray(config.robot.ready_q_rad)
+        self.names = tuple(c.name for c in config.scene.cubes)
+
+    def close(self) -> None:
+        self.backend.close()
+
+    def attempt(
+        self, spec: EpisodeSpec, rng: np.random.Generator, seed: int, attempt: int
+    ) -> ExpertEpisode:
+        task: Task = spec.task
+        cfg = self.config
+        init_poses = sample_scene(task, rng, cfg.tasks, cfg.scene)
+        self.backend.reset(self.q_ready, init_poses)
+        driver, world = self.backend.driver, self.backend.world
+        state = driver.state()
+        T_start, q_start = state.T_base_tcp.copy(), state.q_rad.copy()
+        chunks = self.pusher.plan_episode(task, init_poses[task.color][:3], T_start)
+        plan = plan_open_loop(self.executor, T_start, q_start, chunks)
+        trace = TraceRecorder(world.object_poses, self.names)
+        t0 = driver.now_s()
+        trace.on_state(driver.state())
+        action_t: list[float] = []
+        images: list[np.ndarray] = []
+
+        def on_action(_action: object) -> None:
+            action_t.append(driver.now_s() - t0)
+            if self.images:
+                images.append(self.backend.camera.frame())
+
+        self.executor.run(driver, plan, trace, on_action)
+        trace.on_state(driver.state())
+        final = world.object_poses() or {}
+        verdict = judge_success(task, init_poses, final, cfg.tasks, cfg.scene)
+        arrays = trace.arrays(t0)
+        targets = np.stack([a.T_base_target for a in plan.actions])
+        grip = np.array([1.0 if a.gripper_closed else 0.0 for a in plan.actions])
+        return ExpertEpisode(
+            episode_id=spec.episode_id,
+            task=task.name,
+            instruction=task.instruction,
+            seed=seed,
+            success=verdict.success,
+            executor=self.executor.name,
+            object_names=self.names,
+            init_object_poses=np.stack([init_poses[n] for n in self.names]),
+            init_q_rad=q_start,
+            init_T_base_tcp=T_start,
+            chunks=chunks,
+            target_T_base_tcp=targets,
+            target_gripper=grip,
+            action_t_s=np.asarray(action_t),
+            images=np.stack(images) if self.images else None,
+            extra={
+                "attempt": attempt,
+                "reason": verdict.reason,
+                "displacement_m": round(verdict.displacement_m, 6),
+            },
+            **arrays,
+        )
+
+    def generate(self, spec: EpisodeSpec, seed: int) -> tuple[ExpertEpisode | None, EpisodeOutcome]:
+        t_wall = time.perf_counter()
+        rng = spec.rng(seed)
+        reason = ""
+        for attempt in range(1, self.config.expert.max_attempts + 1):
+            try:
+                ep = self.attempt(spec, rng, seed, attempt)
+            except S2RError as exc:  # unreachable/unsafe sample: resample
+                reason = str(exc)
+                continue
+            reason = (ep.extra or {}).get("reason", "")
+            if ep.success:
+                length = float(
+                    np.sum(np.linalg.norm(np.diff(ep.T_base_tcp[:, :3], axis=0), axis=1))
+                )
+                return ep, EpisodeOutcome(
+                    spec.episode_id,
+                    spec.task.name,
+                    True,
+                    attempt,
+                    1,
+                    length,
+                    time.perf_counter() - t_wall,
+                    reason,
+                )
+        n = self.config.expert.max_attempts
+        return None, EpisodeOutcome(
+            spec.episode_id, spec.task.name, False, n, 0, 0.0, time.perf_counter() - t_wall, reason
+        )
+
+
+# --- worker processes -------------------------------------------------------------------------
+
+_WORKER: ExpertGenerator | None = None
+_WORKER_ARGS: tuple[Path, int] | None = None
+
+
+def _worker_init(config_json: str, images: bool, out: str, seed: int) -> None:
+    global _WORKER, _WORKER_ARGS
+    _WORKER = ExpertGenerator(Config.model_validate_json(config_json), images)
+    _WORKER_ARGS = (Path(out), seed)
+
+
+def _worker_run(spec: EpisodeSpec) -> EpisodeOutcome:
+    assert _WORKER is not None and _WORKER_ARGS is not None
+    out, seed = _WORKER_ARGS
+    ep, outcome = _WORKER.generate(spec, seed)
+    if ep is not None:
+        save_episode(out / episode_filename(spec.episode_id), ep, __version__)
+    return outcome
+
+
+def _run_serial(
+    config: Config, images: bool, out: Path, seed: int, specs: list[EpisodeSpec]
+) -> Iterator[EpisodeOutcome]:
+    gen = ExpertGenerator(config, images)
+    try:
+        for spec in specs:
+            ep, outcome = gen.generate(spec, seed)
+            if ep is not None:
+                save_episode(out / episode_filename(spec.episode_id), ep, __version__)
+            yield outcome
+    finally:
+        gen.close()
+
+
+def _run_pool(
+    config: Config, images: bool, out: Path, seed: int, specs: list[EpisodeSpec], workers: int
+) -> Iterator[EpisodeOutcome]:
+    ctx = mp.get_context("spawn")
+    pool = ctx.Pool(workers, _worker_init, (config.model_dump_json(), images, str(out), seed))
+    try:
+        yield from pool.imap_unordered(_worker_run, specs)
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
+
+
+# --- the engine entry point ---------------------------------------------------------------------
+
+
+def _prepare_out(out: Path, manifest: Manifest, resume: bool, overwrite: bool) -> set[int]:
+    """Create/validate the output folder; returns the ids already done (resume)."""
+    if resume and overwrite:
+        raise InputError("--resume and --overwrite exclude each other")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    nonempty = out.is_dir() and any(out.iterdir())
+    if nonempty and not (resume or overwrite):
+        raise InputError(
+            f"--out {out}: folder is not empty; pass --resume to continue it or --overwrite to replace it"
+        )
+    if nonempty and overwrite:
+        if not (out / MANIFEST).is_file():
+            raise InputError(
+                f"--out {out}: refusing to --overwrite a folder that is not an expert set (no {MANIFEST})"
+            )
+        for f in out.glob("episode_*.npz*"):
+            f.unlink()
+        (out / MANIFEST).unlink()
+    out.mkdir(parents=True, exist_ok=True)
+    done: set[int] = set()
+    if nonempty and resume:
+        if not (out / MANIFEST).is_file():
+            raise InputError(f"--out {out}: cannot --resume, no {MANIFEST} there")
+        old = read_manifest(out)
+        for key in ("seed", "tasks", "n_per_task", "images", "shard", "config"):
+            if getattr(old, key) != getattr(manifest, key):
+                raise InputError(
+                    f"--resume {out}: the existing set has a different {key} ({getattr(old, key)!r}); "
+                    "use the same arguments or another --out"
+                )
+        for tmp in out.glob("*.tmp"):
+            tmp.unlink()
+        for entry in old.episodes:
+            try:
+                load_episode(out / entry.file, with_images=False)
+                done.add(entry.episode_id)
+            except EpisodeFileError:
+                pass  # corrupt or missing: regenerate
+    return done
+
+
+def generate_expert_set(
+    out: Path,
+    config: Config,
+    tasks: tuple[Task, ...],
+    n_per_task: int,
+    seed: int,
+    workers: int = 1,
+    shard: Shard | None = None,
+    images: bool = False,
+    resume: bool = False,
+    overwrite: bool = False,
+    on_outcome: Callable[[EpisodeOutcome], None] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+) -> GenerationSummary:
+    """Generate (or continue) an expert set in ``out``. ``on_start(total, already_done)`` and
+    ``on_outcome`` feed a progress display."""
+    if workers < 1:
+        raise InputError(f"--workers {workers}: expected a positive integer")
+    specs = episode_specs(tasks, n_per_task, shard)
+    base = Manifest(
+        __version__,
+        config.model_dump(mode="json"),
+        seed,
+        tuple(t.name for t in tasks),
+        n_per_task,
+        images,
+        shard,
+        False,
+        (),
+    )
+    done = _prepare_out(out, base, resume, overwrite)
+    old_entries = {e.episode_id: e for e in (read_manifest(out).episodes if done else ())}
+    entries: dict[int, ManifestEntry] = {i: old_entries[i] for i in done if i in old_entries}
+    todo = [s for s in specs if s.episode_id not in done]
+
+    def write_manifest(complete: bool) -> None:
+        ordered = tuple(entries[i] for i in sorted(entries))
+        replace(base, episodes=ordered, complete=complete).write(out)
+
+    write_manifest(False)
+    if on_start is not None:
+        on_start(len(specs), len(done))
+    t0 = time.perf_counter()
+    outcomes: list[EpisodeOutcome] = []
+    runner = (
+        _run_serial(config, images, out, seed, todo)
+        if workers == 1 or len(todo) <= 1
+        else _run_pool(config, images, out, seed, todo, min(workers, len(todo)))
+    )
+    for outcome in runner:
+        outcomes.append(outcome)
+        if outcome.success:
+            entries[outcome.episode_id] = ManifestEntry(
+                outcome.episode_id,
+                outcome.task,
+                episode_filename(outcome.episode_id),
+                True,
+                outcome.attempts,
+            )
+        write_manifest(False)
+        if on_outcome is not None:
+            on_outcome(outcome)
+    write_manifest(True)
+    return GenerationSummary(
+        out,
+        tuple(sorted(outcomes, key=lambda o: o.episode_id)),
+        len(done),
+        time.perf_counter() - t0,
+    )

@@ -1,0 +1,37 @@
+"""Path metrics for the sim-to-real gap (DESIGN.md, "Metrics").
+
+Curves are ``(n, d)`` float arrays of points (positions in metres for the gap-report). Every
+function validates its input and raises :class:`MetricsError` (an :class:`~s2r_cli.errors.S2RError`)
+with one line naming the argument; empty phases and undefined statistics are ``None``, never NaN.
+"""
+
+from s2r_cli.metrics.deviation import (
+    Projection,
+    directed_mean_deviation,
+    project_onto_polyline,
+    symmetric_mean_deviation,
+)
+from s2r_cli.metrics.frechet import discrete_frechet
+from s2r_cli.metrics.phases import PHASES, Phase, PhaseSplit, split_by_z
+from s2r_cli.metrics.resample import arc_length, resample_by_arc_length
+from s2r_cli.metrics.stats import MeanCI, Proportion, mean_ci, wilson_interval
+from s2r_cli.metrics.validate import MetricsError
+
+__all__ = [
+    "PHASES",
+    "MeanCI",
+    "MetricsError",
+    "Phase",
+    "PhaseSplit",
+    "Projection",
+    "Proportion",
+    "arc_length",
+    "directed_mean_deviation",
+    "discrete_frechet",
+    "mean_ci",
+    "project_onto_polyline",
+    "resample_by_arc_length",
+    "split_by_z",
+    "symmetric_mean_deviation",
+    "wilson_interval",
+]

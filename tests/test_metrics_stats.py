@@ -1,0 +1,75 @@
+import math
+
+import numpy as np
+import pytest
+from scipy import stats as sps
+
+from s2r_cli.metrics import MetricsError, mean_ci, wilson_interval
+
+
+@pytest.mark.parametrize("n", [2, 3, 5, 20, 200])
+@pytest.mark.parametrize("confidence", [0.9, 0.95, 0.99])
+def test_t_interval_matches_scipy(n, confidence):
+    x = np.random.default_rng(n).normal(1.0, 0.3, size=n)
+    ci = mean_ci(x, confidence)
+    lo, hi = sps.t.interval(confidence, n - 1, loc=x.mean(), scale=sps.sem(x))
+    assert ci.n == n and ci.mean == pytest.approx(x.mean())
+    assert ci.low == pytest.approx(lo, rel=1e-12) and ci.high == pytest.approx(hi, rel=1e-12)
+    assert ci.half_width == pytest.approx((hi - lo) / 2, rel=1e-12)
+
+
+def test_n0_and_n1_are_explicit_not_nan():
+    empty = mean_ci([])
+    assert empty.n == 0 and empty.mean is None and empty.half_width is None
+    assert empty.format() == "no samples"
+    one = mean_ci([0.0123])
+    assert one.n == 1 and one.mean == 0.0123 and one.half_width is None and one.low is None
+    assert one.format(100) == "1.23 (n=1)"
+    assert mean_ci([2.0, 2.0]).half_width == 0.0
+
+
+def test_format_and_scale():
+    ci = mean_ci([0.0277, 0.0280, 0.0274, 0.0279])
+    assert ci.format(100) == f"{100 * ci.mean:.2f} ± {100 * ci.half_width:.2f}"
+    cm = ci.scaled(100)
+    assert cm.mean == pytest.approx(100 * ci.mean) and cm.low == pytest.approx(100 * ci.low)
+
+
+def test_nan_refused():
+    with pytest.raises(MetricsError, match="NaN"):
+        mean_ci([1.0, float("nan")])
+    with pytest.raises(MetricsError, match="missing"):
+        mean_ci([1.0, None])
+    with pytest.raises(MetricsError, match="confidence"):
+        mean_ci([1.0, 2.0], 1.5)
+
+
+@pytest.mark.parametrize(("k", "n"), [(0, 5), (1, 5), (3, 5), (5, 5), (6, 20), (200, 200), (1, 1)])
+def test_wilson_bounds_solve_the_score_equation(k, n):
+    z = sps.norm.ppf(0.975)
+    p = wilson_interval(k, n)
+    assert p.rate == pytest.approx(k / n)
+    assert 0.0 <= p.low <= p.rate <= p.high <= 1.0
+    for bound in (p.low, p.high):
+        # Wilson's bounds are the roots of (p_hat - p)^2 = z^2 p (1 - p) / n
+        if bound in (0.0, 1.0) and k in (0, n):
+            continue
+        assert (k / n - bound) ** 2 == pytest.approx(
+            z * z * bound * (1 - bound) / n, rel=1e-9, abs=1e-15
+        )
+
+
+def test_wilson_known_value_and_edges():
+    p = wilson_interval(200, 200)
+    z = sps.norm.ppf(0.975)
+    assert p.high == 1.0 and p.low == pytest.approx(200 / (200 + z * z), rel=1e-12)
+    assert p.format() == f"100% [{100 * p.low:.0f}–100%] (200/200)"
+    empty = wilson_interval(0, 0)
+    assert empty.rate is None and empty.format() == "no episodes"
+    assert math.isclose(wilson_interval(6, 20).rate, 0.3)
+
+
+@pytest.mark.parametrize(("k", "n"), [(-1, 3), (4, 3), (1.5, 3), (True, 3)])
+def test_wilson_bad_counts(k, n):
+    with pytest.raises(MetricsError, match="integers"):
+        wilson_interval(k, n)

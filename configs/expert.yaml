@@ -4,5 +4,5 @@ k_actions: 8
 approach_z_m: 0.12
 push_z_m: 0.025
 retract_z_m: 0.15
-standoff_m: 0.05
+standoff_m: 0.09
 max_attempts: 20

@@ -10,5 +10,5 @@ workspace_max_m:
 min_height_above_table_m: 0.012
 max_step_per_action_m: 0.05
 max_rotation_per_action_rad: 0.35
-max_speed_m_s: 0.5
+max_speed_m_s: 1.0
 joint_margin_rad: 0.02

@@ -58,7 +58,7 @@ class SafetyConfig(_Section):
     min_height_above_table_m: float = Field(0.012, ge=0)
     max_step_per_action_m: float = Field(0.05, gt=0)
     max_rotation_per_action_rad: float = Field(0.35, gt=0)
-    max_speed_m_s: float = Field(0.5, gt=0)
+    max_speed_m_s: float = Field(1.0, gt=0)
     joint_margin_rad: float = Field(0.02, ge=0)
 
 
@@ -114,7 +114,7 @@ class ExpertConfig(_Section):
     approach_z_m: float = Field(0.12, gt=0)
     push_z_m: float = Field(0.025, gt=0)
     retract_z_m: float = Field(0.15, gt=0)
-    standoff_m: float = Field(0.05, gt=0, description="TCP behind the cube centre before pushing")
+    standoff_m: float = Field(0.09, gt=0, description="TCP behind the cube centre before pushing (open fingers clear it)")
     max_attempts: int = Field(20, ge=1, description="resamples per episode until sim success")
 
 

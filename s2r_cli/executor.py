@@ -21,7 +21,7 @@ from s2r_cli.backends.base import RobotDriver, StateListener
 from s2r_cli.config import ExecutorConfig, SafetyConfig
 from s2r_cli.errors import S2RError, SafetyError
 from s2r_cli.geometry.chunks import TargetChunk
-from s2r_cli.geometry.pose import check_pose, interpolate
+from s2r_cli.geometry.pose import check_pose, interpolate_unchecked
 from s2r_cli.kinematics import FR3Kinematics
 from s2r_cli.safety import check_action_steps, check_poses_in_workspace, check_speed
 
@@ -91,10 +91,13 @@ class Executor:
         actions: list[ActionPlan] = []
         prev_T, q = start, np.asarray(q_start_rad, dtype=np.float64)
         closed = gripper_closed_start
-        for i, (T_goal, g) in enumerate(zip(goal, targets.gripper, strict=True)):
+        paths = []
+        for T_goal in goal:
+            paths.append(interpolate_unchecked(prev_T, T_goal, self.config.max_step_m, self.config.max_step_rad))
+            prev_T = T_goal
+        check_poses_in_workspace(np.concatenate(paths), self.safety, "interpolated path")
+        for i, (path, T_goal, g) in enumerate(zip(paths, goal, targets.gripper, strict=True)):
             idx = first_index + i
-            path = interpolate(prev_T, T_goal, self.config.max_step_m, self.config.max_step_rad)
-            check_poses_in_workspace(path, self.safety, f"interpolated path of action {idx}:")
             try:
                 q_path = self.kin.ik_path(path, q)
             except SafetyError as exc:
@@ -111,7 +114,7 @@ class Executor:
             actions.append(
                 ActionPlan(idx, T_goal.copy(), want_closed, want_closed != closed, path, q_path)
             )
-            closed, prev_T, q = want_closed, T_goal, q_path[-1]
+            closed, q = want_closed, q_path[-1]
         return Plan(tuple(actions), q)
 
     def run(

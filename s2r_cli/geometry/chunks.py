@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from s2r_cli.errors import PoseError
-from s2r_cli.geometry.pose import apply_delta, check_pose, check_unit_quat, delta
+from s2r_cli.geometry.pose import apply_delta_unchecked, check_pose, check_unit_quat, delta
 
 ACTION_DIM = 8
 ACTION_NAMES = ("dx", "dy", "dz", "qx", "qy", "qz", "qw", "g")
@@ -51,7 +51,7 @@ def chunk2traj(T_base_start: ArrayLike, chunk: ArrayLike) -> TargetChunk:
     targets = np.empty((len(actions), 7))
     prev = start
     for i, a in enumerate(actions):
-        prev = apply_delta(prev, a[:7])
+        prev = apply_delta_unchecked(prev, a[:7])
         targets[i] = prev
     return TargetChunk(targets, actions[:, 7].copy())
 

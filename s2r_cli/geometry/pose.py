@@ -179,11 +179,17 @@ def apply_delta(T_base_prev: ArrayLike, delta7: ArrayLike) -> Array:
     convention of s2r's action space.
     """
     prev = check_pose(T_base_prev, "pose")
-    d = _finite(delta7, "action delta", (7,))
-    dq = check_unit_quat(d[..., 3:], "action rotation delta")
-    p = prev[..., :3] + d[..., :3]
-    q = normalize_quat(quat_mul(dq, prev[..., 3:]))
-    return np.concatenate([p, q], axis=-1)
+    d = _finite(delta7, "action delta", (7,)).copy()
+    d[..., 3:] = check_unit_quat(d[..., 3:], "action rotation delta")
+    return apply_delta_unchecked(prev, d)
+
+
+def apply_delta_unchecked(prev: Array, d: Array) -> Array:
+    """:func:`apply_delta` for inputs already validated (hot loops)."""
+    q = quat_mul(d[..., 3:], prev[..., 3:])
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    q = np.where(q[..., 3:4] < 0.0, -q, q)
+    return np.concatenate([prev[..., :3] + d[..., :3], q], axis=-1)
 
 
 def delta(T_base_prev: ArrayLike, T_base_next: ArrayLike) -> Array:
@@ -204,17 +210,23 @@ def interpolate(
     Returns an ``(n, 7)`` array with ``n >= 1``; ``n = 1`` (just ``b``) when the poses are close.
     """
     if not max_step_m > 0 or not max_step_rad > 0:
-        raise PoseError(
-            f"interpolation step must be positive, got {max_step_m} m / {max_step_rad} rad"
-        )
+        raise PoseError(f"interpolation step must be positive, got {max_step_m} m / {max_step_rad} rad")
     a = check_pose(T_base_a, "interpolation start")
     b = check_pose(T_base_b, "interpolation end")
-    dist_m = float(np.linalg.norm(b[:3] - a[:3]))
-    ang_rad = float(quat_angle(a[3:], b[3:]))
+    return interpolate_unchecked(a, b, max_step_m, max_step_rad)
+
+
+def interpolate_unchecked(a: Array, b: Array, max_step_m: float, max_step_rad: float) -> Array:
+    """:func:`interpolate` for validated unit-quaternion poses (hot loops)."""
+    dist_m = math.sqrt(float(np.dot(b[:3] - a[:3], b[:3] - a[:3])))
+    dot = abs(float(np.dot(a[3:], b[3:])))
+    ang_rad = 2.0 * math.acos(min(dot, 1.0))
     n = max(1, math.ceil(dist_m / max_step_m - 1e-9), math.ceil(ang_rad / max_step_rad - 1e-9))
+    if n == 1:
+        return b[None].copy()
     s = np.arange(1, n + 1, dtype=np.float64) / n
     p = a[:3] + s[:, None] * (b[:3] - a[:3])
-    q = slerp(a[3:], b[3:], s)
+    q = slerp(a[3:], b[3:], s) if ang_rad > 1e-9 else np.repeat(b[None, 3:], n, axis=0)
     return np.concatenate([p, q], axis=-1)
 
 

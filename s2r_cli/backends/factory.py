@@ -1,0 +1,73 @@
+"""Open a backend by name: the one place that knows which classes make ``sim``, ``lab``, ``fr3``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from s2r_cli.backends.base import Camera, RobotDriver, World
+from s2r_cli.config import Config
+from s2r_cli.errors import InputError, choices
+from s2r_cli.tasks import judge_success, task_by_name
+
+BACKENDS: tuple[str, ...] = ("sim", "lab", "fr3")
+
+
+class Backend(Protocol):
+    name: str
+    driver: RobotDriver
+    camera: Camera
+    world: World
+
+    def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class BackendOptions:
+    """Where the real side is: ``robot_ip`` and ``camera`` (OpenCV device index or path), fr3 only."""
+
+    robot_ip: str | None = None
+    camera: str | None = None
+
+
+def success_fn(config: Config):  # type: ignore[no-untyped-def]
+    """The automatic success label of simulated worlds (the task rule of :mod:`s2r_cli.tasks`)."""
+
+    def label(
+        task: str, initial: dict[str, np.ndarray], final: dict[str, np.ndarray]
+    ) -> tuple[bool, str]:
+        verdict = judge_success(task_by_name(task), initial, final, config.tasks, config.scene)
+        return verdict.success, verdict.reason
+
+    return label
+
+
+def open_backend(name: str, config: Config, options: BackendOptions | None = None) -> Backend:
+    """Start/connect the backend ``name``; the caller must ``close()`` it."""
+    options = options or BackendOptions()
+    if name == "sim":
+        from s2r_cli.backends.sim import SimBackend
+        from s2r_cli.kinematics import FR3Kinematics
+        from s2r_cli.sim_params import sim_params_from_config
+
+        kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
+        return SimBackend(
+            sim_params_from_config(config), success_fn(config), kin, config.camera.name
+        )
+    if name == "lab":
+        from s2r_cli.backends.lab import LabBackend
+
+        return LabBackend(config, success_fn(config))
+    if name == "fr3":
+        from s2r_cli.backends.fr3 import FR3Backend
+
+        if not options.robot_ip:
+            raise InputError("--backend fr3 needs --robot-ip (the FR3's FCI address)")
+        if options.camera is None:
+            raise InputError(
+                "--backend fr3 needs --camera (an OpenCV device index such as 0, or a device path)"
+            )
+        return FR3Backend(config, options.robot_ip, options.camera)
+    raise InputError(f"unknown backend {name!r}; valid backends: {choices(BACKENDS)}")

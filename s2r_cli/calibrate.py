@@ -1,0 +1,100 @@
+"""The Cartesian-pointer guide (paper Sec. III-A): the robot shows where each object goes.
+
+For each object of the expert episode: the TCP moves above the object's simulated position,
+descends to pointing height, the operator places the object under the gripper and confirms,
+and the robot retracts. In the lab the operator is simulated, with a placement error, and the
+true placement is known and recorded; with a human operator it is not.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from s2r_cli.backends.factory import Backend
+from s2r_cli.config import Config
+from s2r_cli.episodes import ExpertEpisode
+from s2r_cli.executor import Executor
+from s2r_cli.motion import move_tcp_through
+
+F64 = NDArray[np.float64]
+StepFn = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class ObjectPlacement:
+    name: str
+    T_base_sim: F64  # where the expert's simulated object was
+    T_base_placed: F64 | None  # where the operator really put it (None: unknown, human)
+
+    @property
+    def error_m(self) -> float | None:
+        if self.T_base_placed is None:
+            return None
+        return float(np.linalg.norm(self.T_base_placed[:2] - self.T_base_sim[:2]))
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    placements: tuple[ObjectPlacement, ...]
+
+    @property
+    def max_error_m(self) -> float | None:
+        errors = [p.error_m for p in self.placements]
+        return None if any(e is None for e in errors) else max(e for e in errors if e is not None)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "objects": {
+                p.name: {
+                    "T_base_sim": np.round(p.T_base_sim, 6).tolist(),
+                    "T_base_placed": None
+                    if p.T_base_placed is None
+                    else np.round(p.T_base_placed, 6).tolist(),
+                    "error_m": p.error_m,
+                }
+                for p in self.placements
+            },
+            "max_error_m": self.max_error_m,
+        }
+
+
+def calibrate_episode(
+    backend: Backend,
+    executor: Executor,
+    episode: ExpertEpisode,
+    config: Config,
+    on_step: StepFn | None = None,
+) -> CalibrationResult:
+    """Guide the placement of every object of ``episode``; returns the placements."""
+    say = on_step or (lambda _msg: None)
+    driver = backend.driver
+    quat = episode.init_T_base_tcp[3:]
+    above_z = config.expert.retract_z_m
+    point_z = config.lab.pointing_height_m
+    placements = []
+    for name, T_sim in zip(episode.object_names, episode.init_object_poses, strict=True):
+        x, y = T_sim[0], T_sim[1]
+        above = np.concatenate([[x, y, above_z], quat])
+        point = np.concatenate([[x, y, point_z], quat])
+        say(f"{name}: moving above its simulated position ({x:.3f}, {y:.3f}) m")
+        move_tcp_through(driver, executor, above[None], False, f"calibration above {name}")
+        say(f"{name}: descending to pointing height {point_z:.3f} m")
+        move_tcp_through(driver, executor, point[None], False, f"calibration pointing at {name}")
+        placed = backend.world.place_object(name, T_sim)
+        placement = ObjectPlacement(
+            name, T_sim.copy(), None if placed is None else np.asarray(placed, dtype=np.float64)
+        )
+        err = placement.error_m
+        say(
+            f"{name}: placed"
+            + ("" if err is None else f" (true placement error {err * 100:.1f} cm)")
+        )
+        placements.append(placement)
+        say(f"{name}: retracting")
+        move_tcp_through(driver, executor, above[None], False, f"calibration retract from {name}")
+    return CalibrationResult(tuple(placements))

@@ -1,0 +1,111 @@
+"""``s2r replay``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from s2r_cli.backends.factory import BackendOptions
+from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console, progress
+from s2r_cli.replay import EpisodeResult, ReplaySummary, replay_session
+from s2r_cli.session import Session
+
+STATUS_STYLE = {"success": "green", "failure": "red", "aborted": "yellow"}
+
+
+def replay(
+    experts: Annotated[Path, typer.Option("--experts", "-e", help="Expert set folder.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Session folder (runs/NAME).")],
+    backend: Annotated[str, typer.Option("--backend", "-b", help="sim | lab | fr3")] = "lab",
+    episodes: Annotated[str | None, typer.Option(help="Episode ids: all, 3, 0-7, 0,2,5-6.")] = None,
+    no_calibrate: Annotated[
+        bool, typer.Option("--no-calibrate", help="Place objects without the pointer guide.")
+    ] = False,
+    dry_run: Annotated[
+        bool,
+        typer.Option(
+            "--dry-run",
+            help="Check every episode against the safety envelope and print the plan; move nothing.",
+        ),
+    ] = False,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume", help="Accepted for symmetry: a rerun always resumes the session in --out."
+        ),
+    ] = False,
+    robot_ip: Annotated[str | None, typer.Option(help="FR3 FCI address (fr3 backend).")] = None,
+    camera: Annotated[
+        str | None, typer.Option(help="OpenCV camera index or path (fr3 backend).")
+    ] = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Replay experts open-loop on a robot backend, one rosbag2 per episode.
+
+    Per episode: calibrate (pointer guide), go to the expert's initial joints, replay its chunks
+    chained on targets, label success, save. Rerunning skips finished episodes; Ctrl-C stops the
+    motion, closes the bag and marks the episode aborted.
+
+    Examples:
+
+      s2r replay --experts experts --backend lab --out runs/lab_01 --episodes 0-7
+
+      s2r replay --experts experts --backend sim --out runs/sim_baseline
+
+      s2r replay --experts experts --backend fr3 --robot-ip 172.16.0.2 --camera 0 --out runs/real_01
+    """
+    del resume
+    cfg = build_config(config, set_)
+    with progress() as bar:
+        job = bar.add_task("replay", total=None, status="")
+        counts = {"success": 0, "failure": 0}
+
+        def on_start(total: int, done: int) -> None:
+            bar.update(
+                job, total=total, completed=done, status=f"{done} already done" if done else ""
+            )
+
+        def on_episode(r: EpisodeResult) -> None:
+            counts[r.status] = counts.get(r.status, 0) + 1
+            bar.update(
+                job,
+                advance=1,
+                status=f"[green]{counts['success']} ok[/] [red]{counts['failure']} failed[/] · ep {r.episode_id} {r.status}",
+            )
+
+        def on_event(msg: str) -> None:
+            bar.console.print(f"  [dim]{msg}[/]")
+
+        summary = replay_session(
+            experts, out, backend, cfg, episodes, not no_calibrate, dry_run,
+            BackendOptions(robot_ip, camera), on_event, on_episode, on_start,
+        )  # fmt: skip
+    if dry_run:
+        console.print(
+            "[green]dry run: every episode is within the safety envelope; nothing moved[/]"
+        )
+        return
+    console.print(_summary_table(summary))
+
+
+def _summary_table(summary: ReplaySummary) -> Table:
+    session = Session.open(summary.session)
+    table = Table(title=f"replay session {summary.session}", title_justify="left")
+    for col in ("episode", "task", "status", "placement error", "motion", "wall", "reason"):
+        table.add_column(col, justify="left" if col in ("task", "reason", "status") else "right")
+    for i, e in sorted(session.entries.items()):
+        style = STATUS_STYLE.get(e.status, "")
+        table.add_row(
+            str(i), e.task, f"[{style}]{e.status}[/]",
+            "-" if e.placement_error_m is None else f"{e.placement_error_m * 100:.1f} cm",
+            "-" if e.motion_s is None else f"{e.motion_s:.1f} s",
+            "-" if e.duration_s is None else f"{e.duration_s:.1f} s",
+            e.reason,
+        )  # fmt: skip
+    c = session.summary()
+    table.caption = f"{c.get('success', 0)} success, {c.get('failure', 0)} failure, {c.get('aborted', 0)} aborted; {len(summary.skipped)} skipped (already done)"
+    return table

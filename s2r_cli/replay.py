@@ -1,0 +1,283 @@
+"""``s2r replay``: the paper's collection loop, per episode of an expert set.
+
+calibrate (place the objects where the expert had them) -> go to the expert's initial joints ->
+open-loop replay of its chunks, chained on targets, recorded to one rosbag2 -> success label ->
+save. The whole episode is planned and checked against the safety envelope before the arm
+moves. The session index is rewritten after every episode, so an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from s2r_cli.backends.factory import Backend, BackendOptions, open_backend
+from s2r_cli.calibrate import CalibrationResult, calibrate_episode
+from s2r_cli.config import Config
+from s2r_cli.episodes import ExpertEpisode
+from s2r_cli.errors import InputError, S2RError
+from s2r_cli.executor import ActionPlan, Executor, Plan
+from s2r_cli.expert_set import ExpertSet, load_expert_set
+from s2r_cli.kinematics import FR3Kinematics
+from s2r_cli.motion import move_to_joints
+from s2r_cli.open_loop import plan_open_loop
+from s2r_cli.recording.writer import EpisodeRecorder
+from s2r_cli.session import Session
+
+EventFn = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    episode_id: int
+    task: str
+    status: str  # success / failure / aborted / skipped
+    reason: str
+    duration_s: float
+    motion_s: float
+    placement_error_m: float | None
+
+
+@dataclass(frozen=True)
+class ReplaySummary:
+    session: Path
+    results: tuple[EpisodeResult, ...]
+    skipped: tuple[int, ...]
+
+
+def parse_episode_spec(spec: str | None, available: list[int]) -> list[int]:
+    """``None``/``all``, ``3``, ``0-7``, ``0,2,5-6``: ids that must exist in the set."""
+    if spec is None or spec.strip() == "all":
+        return list(available)
+    ids: list[int] = []
+    try:
+        for part in spec.split(","):
+            part = part.strip()
+            if "-" in part:
+                a, b = (int(x) for x in part.split("-", 1))
+                ids.extend(range(a, b + 1))
+            elif part:
+                ids.append(int(part))
+    except ValueError:
+        raise InputError(
+            f"--episodes {spec!r}: expected 'all', ids and ranges such as 0,2,5-7"
+        ) from None
+    missing = sorted(set(ids) - set(available))
+    if missing:
+        lo, hi = (available[0], available[-1]) if available else (None, None)
+        raise InputError(
+            f"--episodes {spec!r}: ids {missing} not in the expert set (it holds {len(available)} episodes, ids {lo}..{hi})"
+        )
+    return sorted(set(ids))
+
+
+class EpisodeRunner:
+    """Runs episodes on one open backend: shared by ``replay`` and ``calibrate``."""
+
+    def __init__(self, backend: Backend, config: Config, on_event: EventFn | None = None) -> None:
+        self.backend = backend
+        self.config = config
+        self.kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
+        self.executor = Executor(self.kin, config.executor, config.safety)
+        self.say = on_event or (lambda _m: None)
+
+    def plan(self, ep: ExpertEpisode) -> Plan:
+        return plan_open_loop(self.executor, ep.init_T_base_tcp, ep.init_q_rad, ep.chunks)
+
+    def prepare(self, ep: ExpertEpisode, calibrate: bool) -> CalibrationResult | None:
+        """Open the gripper, place the objects (guided, or directly with ``calibrate=False``),
+        and bring the arm to the expert's initial joints."""
+        driver = self.backend.driver
+        driver.set_gripper(False)
+        result: CalibrationResult | None = None
+        if calibrate:
+            result = calibrate_episode(self.backend, self.executor, ep, self.config, self.say)
+        else:
+            for name, T in zip(ep.object_names, ep.init_object_poses, strict=True):
+                self.backend.world.place_object(name, T)
+        self.say("moving to the expert's initial configuration")
+        move_to_joints(driver, self.kin, ep.init_q_rad)
+        return result
+
+    def execute(self, ep: ExpertEpisode, plan: Plan, recorder: EpisodeRecorder) -> float:
+        """The open-loop replay itself; returns the seconds spent in motion."""
+        driver, camera, world = self.backend.driver, self.backend.camera, self.backend.world
+        k = ep.chunks.shape[1]
+        flat = ep.chunks.reshape(-1, 8)
+
+        def on_action(action: ActionPlan) -> None:
+            t = driver.now_s()
+            if action.index % k == 0:
+                recorder.record_chunk(t, flat[action.index : action.index + k])
+            recorder.record_target(t, action.T_base_target, 1.0 if action.gripper_closed else 0.0)
+            recorder.record_image(t, camera.frame())
+            poses = world.object_poses()
+            if poses is not None:
+                recorder.record_objects(t, poses)
+
+        t0 = driver.now_s()
+        self.executor.run(driver, plan, recorder, on_action)
+        t1 = driver.now_s()
+        recorder.on_state(driver.state())
+        recorder.record_image(t1, camera.frame())
+        poses = world.object_poses()
+        if poses is not None:
+            recorder.record_objects(t1, poses)
+        return t1 - t0
+
+
+def episode_metadata(
+    ep: ExpertEpisode, experts: ExpertSet, backend: str, config: Config, extra: dict[str, Any]
+) -> dict[str, Any]:
+    return {
+        "episode_id": ep.episode_id,
+        "task": ep.task,
+        "instruction": ep.instruction,
+        "experts": str(experts.root.resolve()),
+        "expert_seed": ep.seed,
+        "backend": backend,
+        "executor": config.executor.kind,
+        "config": config.model_dump(mode="json"),
+        "init_T_base_tcp": ep.init_T_base_tcp.tolist(),
+        "init_q_rad": ep.init_q_rad.tolist(),
+        **extra,
+    }
+
+
+def replay_session(
+    experts_dir: Path,
+    out: Path,
+    backend_name: str,
+    config: Config,
+    episodes: str | None = None,
+    calibrate: bool = True,
+    dry_run: bool = False,
+    options: BackendOptions | None = None,
+    on_event: EventFn | None = None,
+    on_episode: Callable[[EpisodeResult], None] | None = None,
+    on_start: Callable[[int, int], None] | None = None,
+) -> ReplaySummary:
+    experts = load_expert_set(experts_dir)
+    ids = parse_episode_spec(episodes, experts.episode_ids)
+    kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
+    executor = Executor(kin, config.executor, config.safety)
+    loaded = {i: experts.load(i, with_images=False) for i in ids}
+    plans = {}
+    for i, ep in loaded.items():  # the envelope of every episode, before anything moves
+        try:
+            plans[i] = plan_open_loop(executor, ep.init_T_base_tcp, ep.init_q_rad, ep.chunks)
+        except S2RError as exc:
+            raise type(exc)(f"{experts.path(i)}: {exc}") from None
+    if dry_run:
+        for i, plan in plans.items():
+            ep = loaded[i]
+            (on_event or print)(
+                f"episode {i} ({ep.task}): {len(plan.actions)} actions, {plan.n_waypoints} waypoints, "
+                f"{sum(a.gripper_change for a in plan.actions)} gripper changes: within the envelope"
+            )
+        return ReplaySummary(out, (), ())
+    session = Session.create(
+        out,
+        kind="replay",
+        experts=experts.root,
+        backend=backend_name,
+        executor=config.executor.kind,
+        config=config.model_dump(mode="json"),
+    )
+    todo = session.pending(ids)
+    skipped = tuple(i for i in ids if i not in todo)
+    if on_start is not None:
+        on_start(len(ids), len(skipped))
+    results: list[EpisodeResult] = []
+    if not todo:
+        return ReplaySummary(out, (), skipped)
+    backend = open_backend(backend_name, config, options)
+    try:
+        runner = EpisodeRunner(backend, config, on_event)
+        for i in todo:
+            result = _replay_one(
+                runner, session, experts, loaded[i], plans[i], backend_name, calibrate
+            )
+            results.append(result)
+            if on_episode is not None:
+                on_episode(result)
+    finally:
+        backend.close()
+    return ReplaySummary(out, tuple(results), skipped)
+
+
+def _replay_one(
+    runner: EpisodeRunner,
+    session: Session,
+    experts: ExpertSet,
+    ep: ExpertEpisode,
+    plan: Plan,
+    backend_name: str,
+    calibrate: bool,
+) -> EpisodeResult:
+    t_unix, t_wall = time.time(), time.perf_counter()
+    driver, world = runner.backend.driver, runner.backend.world
+    mark = {"task": ep.task, "instruction": ep.instruction, "t_start_unix": t_unix}
+    calib: CalibrationResult | None = None
+    try:
+        calib = runner.prepare(ep, calibrate)
+        initial = world.object_poses() or {
+            n: T for n, T in zip(ep.object_names, ep.init_object_poses, strict=True)
+        }
+        bag = session.prepare_bag(ep.episode_id)
+        meta = episode_metadata(
+            ep,
+            experts,
+            backend_name,
+            runner.config,
+            {"calibration": None if calib is None else calib.to_json()},
+        )
+        recorder = EpisodeRecorder(
+            bag, meta, t_start_s=driver.now_s(), object_names=world.object_names
+        )
+        with recorder:
+            motion_s = runner.execute(ep, plan, recorder)
+            success, reason = world.label_success(ep.task, initial)
+    except KeyboardInterrupt:
+        driver.stop()
+        session.mark(
+            ep.episode_id,
+            "aborted",
+            bag=None,
+            reason="interrupted (Ctrl-C)",
+            duration_s=time.perf_counter() - t_wall,
+            **mark,
+        )  # type: ignore[arg-type]
+        raise
+    except S2RError as exc:
+        driver.stop()
+        session.mark(
+            ep.episode_id,
+            "aborted",
+            bag=None,
+            reason=str(exc),
+            duration_s=time.perf_counter() - t_wall,
+            **mark,
+        )  # type: ignore[arg-type]
+        raise
+    status = "success" if success else "failure"
+    err = None if calib is None else calib.max_error_m
+    duration = time.perf_counter() - t_wall
+    session.mark(
+        ep.episode_id,
+        status,  # type: ignore[arg-type]
+        bag=recorder.result_path,
+        reason=reason,
+        duration_s=duration,
+        motion_s=motion_s,
+        calibration=None if calib is None else calib.to_json(),
+        placement_error_m=err,
+        **mark,  # type: ignore[arg-type]
+    )
+    runner.say(f"episode {ep.episode_id}: {status} ({reason})")
+    return EpisodeResult(ep.episode_id, ep.task, status, reason, duration, motion_s, err)

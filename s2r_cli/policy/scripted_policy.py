@@ -1,0 +1,140 @@
+"""``scripted``: a closed-loop pusher that reads the world's object poses.
+
+A competent, model-free baseline where the world knows object poses (``sim`` and ``lab``: the
+observation then carries ``observation/object_poses/<name>``). Each request re-plans from the
+*measured* TCP pose and the *current* cube poses, so it recovers from the tracking and physics
+differences that break an open-loop replay. On ``fr3`` there are no poses and it refuses.
+
+The planning itself is the scripted expert's (:class:`s2r_cli.expert.ScriptedPusher`): the same
+reach-behind, descend, push, retract schedule, asked for the next chunk from the current state
+(:func:`expert_planner`). With the cube where the expert episode had it and the TCP at the start
+pose, its first chunk is the expert's first chunk.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from s2r_cli.errors import PolicyError, S2RError
+from s2r_cli.policy import protocol
+from s2r_cli.policy.base import EpisodeContext
+
+if TYPE_CHECKING:
+    from s2r_cli.config import Config
+
+DEFAULT_CHUNK_SIZE = 8
+
+
+@dataclass(frozen=True)
+class PushPlanRequest:
+    """What the closed-loop planner is given for one chunk.
+
+    ``T_base_tcp`` (7,) measured TCP pose; ``gripper_width_m`` measured finger opening; ``q_rad`` (7,)
+    measured joints; ``object_poses`` ``T_base_object`` (7,) by object name; ``chunk_index``
+    counts the chunks already requested in this episode; ``chunk_size`` the k to return.
+    """
+
+    task: str
+    instruction: str
+    T_base_tcp: NDArray[np.float64]
+    gripper_width_m: float
+    q_rad: NDArray[np.float64]
+    object_poses: Mapping[str, NDArray[np.float64]]
+    chunk_index: int
+    chunk_size: int
+
+
+class PushPlanner(Protocol):
+    """Next ``(chunk_size, 8)`` chunk of actions from the current state."""
+
+    def __call__(self, request: PushPlanRequest) -> ArrayLike: ...
+
+
+def expert_planner(config: Config | None = None) -> PushPlanner:
+    """The scripted expert's closed-loop planning as a :class:`PushPlanner`:
+    :meth:`s2r_cli.expert.ScriptedPusher.next_chunk` from the measured TCP pose and the current
+    position of the task's cube (object name = the task's colour)."""
+    from s2r_cli.config import Config
+    from s2r_cli.expert import ScriptedPusher
+    from s2r_cli.tasks import task_by_name
+
+    cfg = config if config is not None else Config()
+    pusher = ScriptedPusher(cfg.expert, cfg.tasks, cfg.scene)
+
+    def plan(request: PushPlanRequest) -> NDArray[np.float64]:
+        try:
+            task = task_by_name(request.task)
+        except S2RError as exc:
+            raise PolicyError(f"scripted policy: {exc}") from exc
+        if task.color not in request.object_poses:
+            raise PolicyError(
+                f"scripted policy: task {task.name} needs the pose of object {task.color!r}; the "
+                f"observation has {sorted(request.object_poses)}"
+            )
+        if request.chunk_size != cfg.expert.k_actions:
+            raise PolicyError(
+                f"scripted policy: chunk_size {request.chunk_size} differs from the expert's "
+                f"k_actions {cfg.expert.k_actions}"
+            )
+        cube_position_m = request.object_poses[task.color][:3]
+        return pusher.next_chunk(task, cube_position_m, request.T_base_tcp, request.chunk_index)
+
+    return plan
+
+
+class ScriptedPolicy:
+    """Asks ``planner`` for a chunk at every request."""
+
+    def __init__(self, planner: PushPlanner, chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+        self._planner = planner
+        self._chunk_size = chunk_size
+        self._context: EpisodeContext | None = None
+        self._t = 0
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        return {
+            "policy": "scripted",
+            "action_dim": protocol.ACTION_DIM,
+            "chunk_size": self._chunk_size,
+            "needs": ["object_poses"],
+        }
+
+    def reset(self, context: EpisodeContext | None = None) -> None:
+        self._context, self._t = context, 0
+
+    def infer(self, obs: Mapping[str, Any]) -> dict[str, Any]:
+        if self._context is None:
+            raise PolicyError(
+                "scripted policy: no task; call reset(EpisodeContext(task=..., ...)) first"
+            )
+        poses = protocol.object_poses_of(obs)
+        if not poses:
+            raise PolicyError(
+                "scripted policy: the observation has no object poses (observation/object_poses/<name>); "
+                "only the sim and lab backends know them"
+            )
+        state = np.asarray(obs[protocol.STATE_KEY], dtype=np.float64)
+        request = PushPlanRequest(
+            task=self._context.task,
+            instruction=self._context.instruction,
+            T_base_tcp=state[:7].copy(),
+            gripper_width_m=float(state[7]),
+            q_rad=np.asarray(obs[protocol.JOINTS_KEY], dtype=np.float64).copy(),
+            object_poses=poses,
+            chunk_index=self._t,
+            chunk_size=self._chunk_size,
+        )
+        chunk = protocol.check_actions(
+            np.asarray(self._planner(request), dtype=np.float64), what="scripted planner"
+        )
+        self._t += 1
+        return {"actions": chunk}
+
+    def close(self) -> None:
+        self._context = None

@@ -1,0 +1,126 @@
+"""Policy SPEC strings (``--policy SPEC``) and the explicit registry that builds them.
+
+Valid forms:
+
+* ``expert`` — the chunks of the matching expert episode (needs the expert set);
+* ``scripted`` — the closed-loop pusher reading object poses (sim / lab);
+* ``lerobot:DIR`` — a LeRobot pretrained policy folder;
+* ``ws://HOST:PORT`` (or ``wss://``) — a policy server.
+
+The registry is a plain dict from a form's name to a builder; importing this module builds
+nothing and imports neither torch nor lerobot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+from s2r_cli.config import Config
+from s2r_cli.errors import InputError, choices
+from s2r_cli.policy.base import Policy
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """A parsed SPEC: ``kind`` (a registry key) and its ``arg`` (folder, URI, or empty)."""
+
+    kind: str
+    arg: str = ""
+
+    def __str__(self) -> str:
+        if self.kind == "lerobot":
+            return f"lerobot:{self.arg}"
+        return self.arg if self.kind == "ws" else self.kind
+
+
+@dataclass(frozen=True)
+class PolicyResources:
+    """What some policies need besides their SPEC.
+
+    ``expert_set``: the expert-set folder (``expert``); ``config``: the run's configuration
+    (``scripted`` plans with its expert, task and scene sections; ``None``: defaults);
+    ``device``: torch device for a LeRobot policy (``None``: the checkpoint's, or what is
+    available); ``open_timeout_s`` / ``infer_timeout_s`` for a server.
+    """
+
+    expert_set: Path | None = None
+    config: Config | None = None
+    device: str | None = None
+    open_timeout_s: float = 5.0
+    infer_timeout_s: float = 120.0
+
+
+VALID_FORMS = ("expert", "scripted", "lerobot:DIR", "ws://HOST:PORT")
+
+
+def parse_spec(spec: str) -> PolicySpec:
+    """Parse a SPEC string; raises :class:`InputError` listing the valid forms."""
+    text = spec.strip()
+    if text in ("expert", "scripted"):
+        return PolicySpec(text)
+    if text.startswith("lerobot:"):
+        folder = text[len("lerobot:") :]
+        if not folder:
+            raise InputError(f"--policy {spec!r}: lerobot:DIR needs a checkpoint folder")
+        return PolicySpec("lerobot", folder)
+    if text.startswith(("ws://", "wss://")):
+        rest = text.split("://", 1)[1]
+        if not rest or rest.startswith(("/", ":")):
+            raise InputError(f"--policy {spec!r}: expected ws://HOST:PORT")
+        return PolicySpec("ws", text)
+    raise InputError(f"--policy {spec!r}: unknown policy; valid forms are {choices(VALID_FORMS)}")
+
+
+def _build_expert(spec: PolicySpec, res: PolicyResources) -> Policy:
+    from s2r_cli.policy.expert_policy import ExpertPolicy
+
+    if res.expert_set is None:
+        raise InputError(
+            "--policy expert needs an expert set (the folder written by s2r generate-experts)"
+        )
+    return ExpertPolicy.from_expert_set(res.expert_set)
+
+
+def _build_scripted(spec: PolicySpec, res: PolicyResources) -> Policy:
+    from s2r_cli.policy.scripted_policy import ScriptedPolicy, expert_planner
+
+    config = res.config if res.config is not None else Config()
+    return ScriptedPolicy(expert_planner(config), chunk_size=config.expert.k_actions)
+
+
+def _build_lerobot(spec: PolicySpec, res: PolicyResources) -> Policy:
+    from s2r_cli.policy.lerobot_policy import load_lerobot_policy
+
+    return load_lerobot_policy(spec.arg, device=res.device)
+
+
+def _build_ws(spec: PolicySpec, res: PolicyResources) -> Policy:
+    from s2r_cli.policy.client import WebsocketPolicy
+
+    return WebsocketPolicy(
+        spec.arg, open_timeout_s=res.open_timeout_s, infer_timeout_s=res.infer_timeout_s
+    )
+
+
+Builder = Callable[[PolicySpec, PolicyResources], Policy]
+
+#: SPEC kind -> builder. Add a policy kind here (and to :func:`parse_spec`).
+REGISTRY: dict[str, Builder] = {
+    "expert": _build_expert,
+    "scripted": _build_scripted,
+    "lerobot": _build_lerobot,
+    "ws": _build_ws,
+}
+
+
+def make_policy(spec: str | PolicySpec, resources: PolicyResources | None = None) -> Policy:
+    """Build the policy a SPEC names. Raises :class:`~s2r_cli.errors.S2RError` subclasses only."""
+    parsed = parse_spec(spec) if isinstance(spec, str) else spec
+    builder = REGISTRY.get(parsed.kind)
+    if builder is None:
+        raise InputError(
+            f"policy kind {parsed.kind!r} is not registered; valid forms are {choices(VALID_FORMS)}"
+        )
+    return builder(parsed, resources or PolicyResources())

@@ -49,6 +49,10 @@ class SimSceneParams:
     ``speed_factor`` times the FR3 ``DQ_MAX``. A waypoint counts as reached when every joint is
     within ``waypoint_tolerance_rad`` (``goal_tolerance_rad`` for the last waypoint of a path);
     after ``waypoint_timeout_s`` of simulated time the driver moves on and counts a timeout.
+
+    Friction: Bullet multiplies the two bodies' coefficients, so the effective cube-table
+    coefficient is ``cube_friction * table_friction`` (0.25 with the defaults) and cube-finger
+    is ``cube_friction * 1.0`` (the Panda URDF's finger friction).
     """
 
     # physics

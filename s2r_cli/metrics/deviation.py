@@ -160,6 +160,11 @@ def project_onto_polyline(points: ArrayLike, polyline: ArrayLike) -> Projection:
     Ties go to the lowest segment index (as an enumeration in order would).
     """
     X, V = _checked(points, polyline, "point-to-curve")
+    return project_unchecked(X, V)
+
+
+def project_unchecked(X: NDArray[np.float64], V: NDArray[np.float64]) -> Projection:
+    """:func:`project_onto_polyline` for curves already validated (C-contiguous float64, same d)."""
     dist, seg, t = _project(X, V, _BLOCK)
     seglen = np.linalg.norm(np.diff(V, axis=0), axis=1) if len(V) > 1 else np.zeros(1)
     cum = np.concatenate([[0.0], np.cumsum(seglen)])

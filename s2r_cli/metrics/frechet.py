@@ -62,6 +62,13 @@ def _frechet_sq(P: NDArray[np.float64], Q: NDArray[np.float64]) -> float:
     return row[m - 1]
 
 
+def frechet_unchecked(P: NDArray[np.float64], Q: NDArray[np.float64]) -> float:
+    """:func:`discrete_frechet` for curves already validated (C-contiguous float64, same d)."""
+    if len(P) < len(Q):
+        P, Q = Q, P
+    return float(np.sqrt(_frechet_sq(P, Q)))
+
+
 def discrete_frechet(P: ArrayLike, Q: ArrayLike) -> float:
     """Discrete Fréchet distance between two curves ``(n, d)`` and ``(m, d)``.
 
@@ -71,6 +78,4 @@ def discrete_frechet(P: ArrayLike, Q: ArrayLike) -> float:
     a = as_curve(P, "Fréchet: first curve")
     b = as_curve(Q, "Fréchet: second curve")
     same_dimension(a, b, "Fréchet: first curve", "second curve")
-    if len(a) < len(b):
-        a, b = b, a
-    return float(np.sqrt(_frechet_sq(a, b)))
+    return frechet_unchecked(a, b)

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from s2r_cli.backends.base import RobotDriver
 from s2r_cli.backends.factory import Backend, BackendOptions, open_backend
 from s2r_cli.calibrate import CalibrationResult, calibrate_episode
 from s2r_cli.config import Config
@@ -222,7 +223,6 @@ def _replay_one(
 ) -> EpisodeResult:
     t_unix, t_wall = time.time(), time.perf_counter()
     driver, world = runner.backend.driver, runner.backend.world
-    mark = {"task": ep.task, "instruction": ep.instruction, "t_start_unix": t_unix}
     calib: CalibrationResult | None = None
     try:
         calib = runner.prepare(ep, calibrate)
@@ -244,26 +244,10 @@ def _replay_one(
             motion_s = runner.execute(ep, plan, recorder)
             success, reason = world.label_success(ep.task, initial)
     except KeyboardInterrupt:
-        driver.stop()
-        session.mark(
-            ep.episode_id,
-            "aborted",
-            bag=None,
-            reason="interrupted (Ctrl-C)",
-            duration_s=time.perf_counter() - t_wall,
-            **mark,
-        )  # type: ignore[arg-type]
+        _abort(session, ep, driver, "interrupted (Ctrl-C)", t_unix, t_wall)
         raise
     except S2RError as exc:
-        driver.stop()
-        session.mark(
-            ep.episode_id,
-            "aborted",
-            bag=None,
-            reason=str(exc),
-            duration_s=time.perf_counter() - t_wall,
-            **mark,
-        )  # type: ignore[arg-type]
+        _abort(session, ep, driver, str(exc), t_unix, t_wall)
         raise
     status = "success" if success else "failure"
     err = None if calib is None else calib.max_error_m
@@ -271,13 +255,31 @@ def _replay_one(
     session.mark(
         ep.episode_id,
         status,  # type: ignore[arg-type]
+        task=ep.task,
+        instruction=ep.instruction,
+        t_start_unix=t_unix,
         bag=recorder.result_path,
         reason=reason,
         duration_s=duration,
         motion_s=motion_s,
         calibration=None if calib is None else calib.to_json(),
         placement_error_m=err,
-        **mark,  # type: ignore[arg-type]
     )
     runner.say(f"episode {ep.episode_id}: {status} ({reason})")
     return EpisodeResult(ep.episode_id, ep.task, status, reason, duration, motion_s, err)
+
+
+def _abort(
+    session: Session,
+    ep: ExpertEpisode,
+    driver: RobotDriver,
+    reason: str,
+    t_unix: float,
+    t_wall: float,
+) -> None:
+    """Stop the arm and mark the episode aborted (it is redone on the next run)."""
+    driver.stop()
+    session.mark(
+        ep.episode_id, "aborted", task=ep.task, instruction=ep.instruction, bag=None, reason=reason,
+        t_start_unix=t_unix, duration_s=time.perf_counter() - t_wall,
+    )  # fmt: skip

@@ -16,11 +16,16 @@ BACKENDS: tuple[str, ...] = ("sim", "lab", "fr3")
 
 
 class Backend(Protocol):
-    name: str
-    driver: RobotDriver
-    camera: Camera
-    world: World
+    """A started backend: the robot path, its camera and its world (see ``backends.base``)."""
 
+    @property
+    def name(self) -> str: ...
+    @property
+    def driver(self) -> RobotDriver: ...
+    @property
+    def camera(self) -> Camera: ...
+    @property
+    def world(self) -> World: ...
     def close(self) -> None: ...
 
 

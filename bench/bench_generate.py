@@ -35,7 +35,7 @@ def main() -> None:
         t0 = time.perf_counter()
         kept = 0
         for spec in specs:
-            ep, outcome = gen.generate(spec, 0)
+            ep, _ = gen.generate(spec, 0)
             if ep is not None:
                 save_episode(Path(tmp) / episode_filename(spec.episode_id), ep, __version__)
                 kept += 1
@@ -54,7 +54,9 @@ def main() -> None:
         t0 = time.perf_counter()
         generate_expert_set(Path(tmp) / "x", cfg, ALL_TASKS, args.n_per_task, 0, workers=2)
         two_s = time.perf_counter() - t0
-    print(f"generate_expert_set, 2 workers:    {two_s:.2f} s  ({n / two_s:.2f} episodes/s, incl. process start)")
+    print(
+        f"generate_expert_set, 2 workers:    {two_s:.2f} s  ({n / two_s:.2f} episodes/s, incl. process start)"
+    )
 
 
 if __name__ == "__main__":

@@ -150,18 +150,17 @@ def load_episode(path: Path, *, with_images: bool = True) -> ExpertEpisode:
     except S2RError as exc:
         raise EpisodeFileError(f"{path}: {exc}") from None
     images = raw.get("images")
-    if images is not None:
-        if (
-            images.dtype != np.uint8
-            or images.ndim != 4
-            or images.shape[0] != n_act
-            or images.shape[3] != 3
-        ):
-            raise _fail(
-                path,
-                "images",
-                f"has {images.dtype} {images.shape}, expected uint8 ({n_act}, H, W, 3)",
-            )
+    if images is not None and (
+        images.dtype != np.uint8
+        or images.ndim != 4
+        or images.shape[0] != n_act
+        or images.shape[3] != 3
+    ):
+        raise _fail(
+            path,
+            "images",
+            f"has {images.dtype} {images.shape}, expected uint8 ({n_act}, H, W, 3)",
+        )
     return ExpertEpisode(
         episode_id=int(meta["episode_id"]),
         task=str(meta["task"]),

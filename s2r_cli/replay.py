@@ -14,8 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from s2r_cli.backends.base import RobotDriver
 from s2r_cli.backends.factory import Backend, BackendOptions, open_backend
 from s2r_cli.calibrate import CalibrationResult, calibrate_episode

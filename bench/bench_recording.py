@@ -3,14 +3,16 @@
 Baseline, measured in the same run: the *same* CDR serialisation (``CdrEncoder``, the code the
 recorder's writer thread runs) of the same messages, without writing anything. Reported:
 
-- throughput: wall time of the whole recording (open -> close, incl. metadata, fsync and the
-  atomic rename) vs the baseline; the ratio is the price of the bag file itself;
+- throughput: wall and process-CPU time of the whole recording (open -> close, incl. metadata,
+  fsync and the atomic rename) vs the baseline; the ratio is the price of the bag file itself.
+  CPU time is the robust figure on a shared machine (wall time includes other processes);
 - the robot's view: time the *caller* spends in ``on_state`` / ``record_image`` (what the
   driver's sampler thread and the executor pay), mean and worst call;
 - paced (the realistic case): a real 100 Hz sampler thread for ``--paced-s`` seconds while the
   main thread records images, reporting sampler tick lateness and the ``on_state`` call time:
   without recording, with ``EpisodeRecorder``, and with serialise+write done inline in
-  ``on_state`` (what the writer thread saves the sampler).
+  ``on_state`` (what the writer thread saves the sampler), and the process CPU share.
+  Tick lateness is dominated by the OS scheduler when the machine is loaded: compare rows.
 - read-back time of ``read_episode_bag`` + all images.
 
 Run: ``.venv/bin/python bench/bench_recording.py [--seconds 60] [--images 64] [--paced-s 5]``
@@ -63,9 +65,10 @@ def make_data(seconds: float, n_images: int, size: int, seed: int = 0):
     return states, images, image_at
 
 
-def baseline(states, images, image_at) -> float:
-    """The same serialisation as the recorder, no file."""
+def baseline(states, images, image_at) -> tuple[float, float]:
+    """The same serialisation as the recorder, no file. Returns (wall s, process CPU s)."""
     enc = CdrEncoder()
+    p0 = time.process_time()
     t0 = time.perf_counter()
     j = 0
     for i, s in enumerate(states):
@@ -76,12 +79,13 @@ def baseline(states, images, image_at) -> float:
         while j < len(image_at) and image_at[j] == i:
             enc.image(ns, images[j])
             j += 1
-    return time.perf_counter() - t0
+    return time.perf_counter() - t0, time.process_time() - p0
 
 
 def record(path: Path, states, images, image_at) -> dict[str, float]:
     in_calls = 0.0
     worst = 0.0
+    p0 = time.process_time()
     t0 = time.perf_counter()
     rec = EpisodeRecorder(path, METADATA, t_start_s=states[0].t_s).open()
     j = 0
@@ -99,6 +103,7 @@ def record(path: Path, states, images, image_at) -> dict[str, float]:
     close_s = time.perf_counter() - c0
     return {
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - p0,
         "in_calls_s": in_calls,
         "worst_call_s": worst,
         "close_s": close_s,
@@ -145,6 +150,7 @@ def paced(rec: EpisodeRecorder | InlineRecorder | None, seconds: float, images, 
     call = np.zeros(n)
     q = np.zeros(7)
     tcp = np.array([0.4, 0, 0.3, 0, 0, 0, 1.0])
+    p0 = time.process_time()
     start = time.perf_counter()
 
     def sampler() -> None:
@@ -170,12 +176,13 @@ def paced(rec: EpisodeRecorder | InlineRecorder | None, seconds: float, images, 
     th.join()
     if rec is not None:
         rec.close()
+    cpu_share = (time.process_time() - p0) / (time.perf_counter() - start)
 
     def pct(a: np.ndarray) -> str:
         p50, p99, mx = np.percentile(a, 50) * 1e3, np.percentile(a, 99) * 1e3, a.max() * 1e3
         return f"{p50:.3f}/{p99:.3f}/{mx:.2f}"
 
-    return pct(late), pct(call)
+    return pct(late), pct(call), cpu_share
 
 
 def main() -> None:
@@ -195,12 +202,14 @@ def main() -> None:
     )
     tmp = Path(tempfile.mkdtemp(prefix="s2r-bench-rec-"))
     try:
-        base = min(baseline(states, images, image_at) for _ in range(args.repeat))
+        bases = [baseline(states, images, image_at) for _ in range(args.repeat)]
+        base, base_cpu = min(b[0] for b in bases), min(b[1] for b in bases)
         runs = [
             record(tmp / f"bags{r}" / "episode_000000", states, images, image_at)
             for r in range(args.repeat)
         ]
         best = min(runs, key=lambda r: r["wall_s"])
+        rec_cpu = min(r["cpu_s"] for r in runs)
         bag = tmp / f"bags{runs.index(best)}" / "episode_000000"
         size_mb = sum(f.stat().st_size for f in bag.iterdir()) / 1e6
         t0 = time.perf_counter()
@@ -210,22 +219,25 @@ def main() -> None:
         ep.images(range(ep.n_images))
         img_s = time.perf_counter() - t0
 
+        print("unpaced (all samples as fast as possible), best of", args.repeat)
         print(
-            f"baseline  CDR serialisation only      {base:8.3f} s  ({base / n_msgs * 1e6:.1f} us/msg)"
+            f"  baseline  CDR serialisation only     wall {base:7.3f} s  CPU {base_cpu:7.3f} s"
+            f"  ({base_cpu / n_msgs * 1e6:.1f} us CPU/msg)"
         )
         print(
-            f"recording open -> close (written)     {best['wall_s']:8.3f} s  "
-            f"ratio {best['wall_s'] / base:.2f}x baseline  ({size_mb:.1f} MB bag)"
+            f"  recording open -> close (written)    wall {best['wall_s']:7.3f} s  CPU {rec_cpu:7.3f} s"
+            f"  ratio wall {best['wall_s'] / base:.2f}x, CPU {rec_cpu / base_cpu:.2f}x baseline"
+            f"  ({size_mb:.1f} MB bag)"
         )
         print(
-            f"  caller time in on_state/record_image {best['in_calls_s']:7.3f} s  "
-            f"= {best['in_calls_s'] / base:.2f}x baseline, "
-            f"{best['in_calls_s'] / len(states) * 1e6:.1f} us per sample, "
-            f"worst call {best['worst_call_s'] * 1e3:.2f} ms; close {best['close_s'] * 1e3:.0f} ms"
+            f"  caller time in on_state/record_image {best['in_calls_s']:7.3f} s"
+            f" = {best['in_calls_s'] / base:.2f}x baseline,"
+            f" {best['in_calls_s'] / len(states) * 1e6:.1f} us per sample,"
+            f" worst call {best['worst_call_s'] * 1e3:.2f} ms; close {best['close_s'] * 1e3:.0f} ms"
         )
         print(
-            f"  real-time share: {best['wall_s'] / args.seconds * 100:.1f} % of the episode's "
-            f"{args.seconds:.0f} s (a second core's worth of work off the sampler thread)"
+            f"  recording CPU = {rec_cpu / args.seconds * 100:.1f} % of one core over the"
+            f" episode's {args.seconds:.0f} s"
         )
         print(f"read back: read_episode_bag {read_s:.3f} s, all {ep.n_images} images {img_s:.3f} s")
         if args.paced_s > 0:
@@ -243,8 +255,11 @@ def main() -> None:
                 ("inline serialise+write (comparison)", InlineRecorder(tmp / "p2")),
             ]
             for name, rec in rows:
-                late, call = paced(rec, args.paced_s, images, image_hz)
-                print(f"  {name:38s} tick lateness {late:>20s}   on_state call {call:>20s}")
+                late, call, cpu = paced(rec, args.paced_s, images, image_hz)
+                print(
+                    f"  {name:38s} tick lateness {late:>20s}   on_state call {call:>18s}"
+                    f"   process CPU {cpu * 100:5.1f} % of a core"
+                )
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

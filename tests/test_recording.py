@@ -526,3 +526,27 @@ def test_unix_epoch_clock_stamps_round_trip_exactly(tmp_path: Path) -> None:
         (_, stamp, raw), *_ = reader.messages(connections=[conn])
         h = reader.deserialize(raw, conn.msgtype).header.stamp
         assert h.sec * 10**9 + h.nanosec == stamp and h.sec == int(t[0])
+
+
+def test_reference_mcap_reader_decodes_every_message(bag: Path, data: dict) -> None:
+    """Foxglove's own MCAP + ROS 2 decoder libraries (what Foxglove-like tools use) read the
+    file: an independent check of the container and of the embedded message definitions.
+    Needs the dev extras ``mcap`` and ``mcap-ros2-support``."""
+    reader_mod = pytest.importorskip("mcap.reader")
+    decoder_mod = pytest.importorskip("mcap_ros2.decoder")
+    with open(bag / "episode_000003.mcap", "rb") as f:
+        reader = reader_mod.make_reader(f, decoder_factories=[decoder_mod.DecoderFactory()])
+        assert reader.get_header().profile == "ros2"
+        summary = reader.get_summary()
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        counts: dict[str, int] = {}
+        q = []
+        for _schema, channel, message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic == tp.JOINT_STATES:
+                stamp = decoded.header.stamp
+                assert stamp.sec * 10**9 + stamp.nanosec == message.log_time
+                q.append(list(decoded.position)[:7])
+    assert counts[tp.JOINT_STATES] == N_STATES and counts[tp.IMAGE] == M * K
+    assert set(counts) == set(tp.MSGTYPES)
+    np.testing.assert_array_equal(q, data["q"])

@@ -243,3 +243,17 @@ def test_progress_callback_and_no_nan_anywhere():
         for ph in ("reaching", "contact", "full"):
             for v in vars(e.total.phase(ph)).values():
                 assert v is None or (isinstance(v, int) or math.isfinite(v))
+
+
+def test_push_displacement_separates_placement_from_the_push():
+    rng = np.random.default_rng(10)
+    sim = _planar_push(rng)
+    p = _pair(
+        0, sim, _dense(sim), task="push_left_red",
+        object_init_sim=[0.5, 0.0, 0.025], object_final_sim=[0.5, 0.11, 0.025],
+        object_init_real=[0.52, 0.0, 0.025], object_final_real=[0.52, 0.10, 0.025],
+    )  # fmt: skip
+    o = compute_gap_report([p]).episodes[0].object
+    assert o.error_xy_m == pytest.approx(np.hypot(0.02, 0.01))  # placement + short push
+    assert o.displacement_along_push_m == pytest.approx(-0.01)  # the push alone
+    assert o.displacement_error_xy_m == pytest.approx(0.01)

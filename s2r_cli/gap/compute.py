@@ -114,22 +114,38 @@ def path_gap(
     )
 
 
+def _push_direction(task: str) -> F64 | None:
+    for word, direction in _PUSH_DIRECTIONS.items():
+        if f"_{word}_" in f"_{task}_":
+            return direction
+    return None
+
+
+def _t3(v: F64) -> tuple[float, float, float]:
+    return (float(v[0]), float(v[1]), float(v[2]))
+
+
 def _object_gap(pair: PairInput) -> ObjectGap | None:
     if pair.object_final_sim is None or pair.object_final_real is None:
         return None
     sim, real = pair.object_final_sim, pair.object_final_real
     delta = real - sim
-    along = None
-    for word, direction in _PUSH_DIRECTIONS.items():
-        if f"_{word}_" in f"_{pair.task}_":
-            along = float(delta @ direction)
+    direction = _push_direction(pair.task)
+    disp = None
+    if pair.object_init_sim is not None and pair.object_init_real is not None:
+        disp = (real - pair.object_init_real) - (sim - pair.object_init_sim)
     return ObjectGap(
-        sim_m=(float(sim[0]), float(sim[1]), float(sim[2])),
-        real_m=(float(real[0]), float(real[1]), float(real[2])),
-        delta_m=(float(delta[0]), float(delta[1]), float(delta[2])),
+        sim_m=_t3(sim),
+        real_m=_t3(real),
+        delta_m=_t3(delta),
         error_xy_m=float(np.linalg.norm(delta[:2])),
         error_3d_m=float(np.linalg.norm(delta)),
-        along_push_m=along,
+        along_push_m=None if direction is None else float(delta @ direction),
+        displacement_delta_m=None if disp is None else _t3(disp),
+        displacement_error_xy_m=None if disp is None else float(np.linalg.norm(disp[:2])),
+        displacement_along_push_m=None
+        if disp is None or direction is None
+        else float(disp @ direction),
     )
 
 
@@ -246,6 +262,8 @@ def _objects(eps: Sequence[EpisodeGap], c: float) -> ObjectGapSummary | None:
         delta_x=mean_ci([o.delta_m[0] for o in objs], c),
         delta_y=mean_ci([o.delta_m[1] for o in objs], c),
         along_push=_ci([o.along_push_m for o in objs], c),
+        displacement_error_xy=_ci([o.displacement_error_xy_m for o in objs], c),
+        displacement_along_push=_ci([o.displacement_along_push_m for o in objs], c),
     )
 
 
@@ -357,12 +375,14 @@ def compute_gap_report(
     *,
     excluded: Sequence[ExcludedEpisode] = (),
     sources: Mapping[str, str | None] | None = None,
+    notes: Sequence[str] = (),
     progress: ProgressFn | None = None,
 ) -> GapReport:
     """Compare every pair and aggregate (see the module docstring).
 
     ``excluded``: episodes that could not be paired, listed in the report; those with a known
-    outcome count in the success rate. An empty ``pairs`` gives a report of "no samples".
+    outcome count in the success rate. ``notes``: lines from the caller (e.g. the loader), listed
+    first. An empty ``pairs`` gives a report of "no samples".
     """
     cfg = config or GapConfig()
     t0 = time.perf_counter()
@@ -397,7 +417,7 @@ def compute_gap_report(
         per_task=_per_task(eps, excluded, c),
         placement=_placement(eps, c),
         excluded=tuple(excluded),
-        notes=_notes(eps, excluded, cfg),
+        notes=(*notes, *_notes(eps, excluded, cfg)),
         compute_s=time.perf_counter() - t0,
         overlays=_overlays(pairs, cfg.overlay_episodes),
     )

@@ -73,7 +73,8 @@ class PairInput:
     ``real_t_s`` ``(N,)`` and ``real_T_base_tcp`` ``(N, 7)``: the measured TCP path.
     ``success``: task outcome of the real execution. ``placement_error_m``: calibration error of
     the target object (lab: true error; fr3: unknown). ``object_final_sim`` / ``object_final_real``:
-    final position of the pushed cube (3,) in sim and real, where known. ``baseline_*``: the same
+    final position of the pushed cube (3,) in sim and real, where known; ``object_init_*`` its
+    start positions (they separate the push itself from where calibration put the cube). ``baseline_*``: the same
     expert replayed on ``sim`` with the full executor (the controller's tracking error alone).
     """
 
@@ -88,6 +89,8 @@ class PairInput:
     placement_error_m: float | None = None
     object_final_sim: F64 | None = None
     object_final_real: F64 | None = None
+    object_init_sim: F64 | None = None
+    object_init_real: F64 | None = None
     baseline_t_s: F64 | None = None
     baseline_T_base_tcp: F64 | None = None
     baseline_success: bool | None = None
@@ -129,6 +132,8 @@ class PairInput:
         object.__setattr__(
             self, "object_final_real", _point(self.object_final_real, where, "object_final_real")
         )
+        for name in ("object_init_sim", "object_init_real"):
+            object.__setattr__(self, name, _point(getattr(self, name), where, name))
         if self.placement_error_m is not None:
             pe = float(self.placement_error_m)
             if not math.isfinite(pe) or pe < 0:
@@ -153,8 +158,9 @@ class PairInput:
 class ExcludedEpisode:
     """An episode that is not among the pairs, and why (listed in every report).
 
-    ``success`` is the task outcome if the session knows it (an aborted replay counts as a
-    failure in the success rate even though its path is not compared); ``None`` otherwise.
+    ``success`` is the task outcome if the session labelled it (e.g. a finished replay whose bag
+    is unreadable): it still counts in the success rate. ``None`` when there is no label (an
+    aborted replay, an episode of another expert set): listed, not counted.
     """
 
     episode_id: int | None

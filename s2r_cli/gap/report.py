@@ -69,8 +69,13 @@ class ObjectGap:
     delta_m: tuple[float, float, float]
     error_xy_m: float
     error_3d_m: float
-    #: ``delta`` along the commanded push direction: < 0, the real cube went less far
+    #: ``delta`` along the commanded push direction: < 0, the real cube ended short of the sim one
     along_push_m: float | None
+    #: (real displacement) - (sim displacement) when both start positions are known: the push
+    #: itself, without where calibration placed the cube; and its xy norm, its part along the push
+    displacement_delta_m: tuple[float, float, float] | None = None
+    displacement_error_xy_m: float | None = None
+    displacement_along_push_m: float | None = None
 
 
 @dataclass(frozen=True)
@@ -150,6 +155,9 @@ class ObjectGapSummary:
     delta_x: MeanCI
     delta_y: MeanCI
     along_push: MeanCI
+    #: over the episodes with known start positions (``n`` of these MeanCI)
+    displacement_error_xy: MeanCI
+    displacement_along_push: MeanCI
 
 
 @dataclass(frozen=True)

@@ -101,10 +101,12 @@ def synthetic_pairs(
             contact_offset_m=0.0,
             noise_m=0.00002,
         )
-        final_sim = np.array([cube[0], cube[1] + direction * 0.11, 0.025])
-        final_real = final_sim + np.array(
-            [rng.normal(0, 0.003), -direction * 0.01 + rng.normal(0, 0.004), 0.0]
-        )
+        init_sim = np.array([cube[0], cube[1], 0.025])
+        angle = rng.uniform(0.0, 2 * np.pi)
+        init_real = init_sim + placement * np.array([np.cos(angle), np.sin(angle), 0.0])
+        final_sim = init_sim + np.array([0.0, direction * 0.11, 0.0])
+        push_error = np.array([rng.normal(0, 0.003), -direction * 0.01 + rng.normal(0, 0.004), 0.0])
+        final_real = init_real + (final_sim - init_sim) + push_error
         pairs.append(
             PairInput(
                 episode_id=i,
@@ -118,6 +120,8 @@ def synthetic_pairs(
                 placement_error_m=placement,
                 object_final_sim=final_sim if objects else None,
                 object_final_real=final_real if objects else None,
+                object_init_sim=init_sim if objects else None,
+                object_init_real=init_real if objects else None,
                 baseline_t_s=bt if baseline else None,
                 baseline_T_base_tcp=base if baseline else None,
                 baseline_success=True if baseline else None,

@@ -141,6 +141,8 @@ def episode_row(e: EpisodeGap, n_chunks: int, n_bins: int, with_baseline: bool) 
     row["cube_error_xy_m"] = None if o is None else o.error_xy_m
     row["cube_error_3d_m"] = None if o is None else o.error_3d_m
     row["cube_along_push_m"] = None if o is None else o.along_push_m
+    row["cube_push_error_xy_m"] = None if o is None else o.displacement_error_xy_m
+    row["cube_push_along_m"] = None if o is None else o.displacement_along_push_m
     return row
 
 
@@ -242,7 +244,9 @@ def markdown(report: GapReport, figures: Mapping[str, Path], out_dir: Path) -> s
                     "3-D error (cm)",
                     "Δx (cm)",
                     "Δy (cm)",
-                    "along push (cm, < 0: less far)",
+                    "along push (cm, < 0: short)",
+                    "push displacement error xy (cm)",
+                    "push displacement along push (cm)",
                 ],
                 [
                     [
@@ -252,9 +256,14 @@ def markdown(report: GapReport, figures: Mapping[str, Path], out_dir: Path) -> s
                         cell(o.delta_x),
                         cell(o.delta_y),
                         cell(o.along_push),
+                        cell(o.displacement_error_xy) if o.displacement_error_xy.n else "—",
+                        cell(o.displacement_along_push) if o.displacement_along_push.n else "—",
                     ]
                 ],
             ),
+            "",
+            "Final position: where the cube ended, real − sim (includes where calibration placed it). "
+            "Push displacement: (real end − real start) − (sim end − sim start), the push alone.",
             "",
         ]
         if "object_gap" in figures:
@@ -309,8 +318,8 @@ def markdown(report: GapReport, figures: Mapping[str, Path], out_dir: Path) -> s
         "split by its own z).",
         "- Average deviation: mean distance from each resampled real point of the phase to the nearest segment "
         "of the whole sim target path (the paper's direction); per chunk / progress: by the nearest segment.",
-        "- Mean ± half-width of the t-interval over episodes; success rate with a Wilson interval "
-        "(aborted replays count as failures).",
+        "- Mean ± half-width of the t-interval over episodes; success rate with a Wilson interval over "
+        "the labelled episodes (an aborted replay has no label: it is listed, not counted).",
         "",
     ]
     return "\n".join(L)

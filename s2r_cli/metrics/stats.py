@@ -14,7 +14,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats as sps
+from scipy.special import ndtri, stdtrit
 
 from s2r_cli.metrics.validate import MetricsError
 
@@ -90,7 +90,7 @@ def mean_ci(values: Iterable[float], confidence: float = DEFAULT_CONFIDENCE) -> 
     if n == 1:
         return MeanCI(1, c, mean, None, None, None, None)
     std = float(x.std(ddof=1))
-    half = float(sps.t.ppf(0.5 + c / 2.0, n - 1)) * std / math.sqrt(n)
+    half = float(stdtrit(n - 1, 0.5 + c / 2.0)) * std / math.sqrt(n)
     return MeanCI(n, c, mean, std, half, mean - half, mean + half)
 
 
@@ -127,7 +127,7 @@ def wilson_interval(successes: int, n: int, confidence: float = DEFAULT_CONFIDEN
         )
     if m == 0:
         return Proportion(0, 0, c, None, None, None)
-    z = float(sps.norm.ppf(0.5 + c / 2.0))
+    z = float(ndtri(0.5 + c / 2.0))
     p = k / m
     denom = 1.0 + z * z / m
     centre = (p + z * z / (2 * m)) / denom

@@ -1,0 +1,261 @@
+"""Pairs from disk: a real expert set (generated in PyBullet) x sessions written with the real
+recorder and session index, read back through the real bag reader."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from s2r_cli.backends.base import RobotState
+from s2r_cli.config import Config
+from s2r_cli.errors import InputError, S2RError, SessionError
+from s2r_cli.expert_set import load_expert_set
+from s2r_cli.gap import GapConfig, build_gap_report
+from s2r_cli.gap.pairs import load_pairs, measured_path, sim_target_path, target_object
+from s2r_cli.generate import generate_expert_set
+from s2r_cli.recording.reader import read_episode_bag
+from s2r_cli.recording.writer import EpisodeRecorder
+from s2r_cli.session import Session
+from s2r_cli.tasks import ALL_TASKS
+
+T0 = 500.0  # backend clock at the start of each episode
+
+
+@pytest.fixture(scope="module")
+def experts(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("gap_pairs") / "experts"
+    generate_expert_set(out, Config(), ALL_TASKS, 1, seed=3)
+    return out
+
+
+def record_session(
+    path: Path,
+    experts: Path,
+    *,
+    backend: str = "lab",
+    kind: str = "replay",
+    offset_m: float = 0.0,
+    statuses: dict[int, str] | None = None,
+    ids: list[int] | None = None,
+    with_tcp: bool = True,
+    target_shift_m: float = 0.0,
+    task_override: dict[int, str] | None = None,
+) -> Path:
+    """A session as ``s2r replay`` writes it, the measured path being the expert's own sim run
+    (offset by ``offset_m`` along x below 5 cm, as a contact-phase gap)."""
+    es = load_expert_set(experts)
+    session = Session.create(
+        path, kind=kind, experts=experts, backend=backend, executor="joint", config={}
+    )
+    for eid in ids if ids is not None else es.episode_ids:
+        ep = es.load(eid, with_images=False)
+        status = (statuses or {}).get(eid, "success")
+        task = (task_override or {}).get(eid, ep.task)
+        if status == "aborted":
+            session.mark(
+                eid,
+                "aborted",
+                task=task,
+                instruction=ep.instruction,
+                bag=None,
+                reason="safety stop",
+            )
+            continue
+        meta = {"episode_id": eid, "task": task, "instruction": ep.instruction, "experts": str(experts),
+                "calibration": None, "backend": backend, "executor": "joint", "config": {}}  # fmt: skip
+        rec = EpisodeRecorder(
+            session.prepare_bag(eid), meta, t_start_s=T0, object_names=ep.object_names
+        )
+        with rec:
+            targets = ep.target_T_base_tcp.copy()
+            targets[:, 0] += target_shift_m
+            for i, (t, T, g) in enumerate(
+                zip(ep.action_t_s, targets, ep.target_gripper, strict=True)
+            ):
+                if i % ep.chunks.shape[1] == 0:
+                    rec.record_chunk(T0 + t, ep.chunks[i // ep.chunks.shape[1]])
+                rec.record_target(T0 + t, T, g)
+                rec.record_image(T0 + t, np.zeros((4, 4, 3), np.uint8))
+            if with_tcp:
+                for t, T, q, w in zip(
+                    ep.t_s, ep.T_base_tcp, ep.q_rad, ep.gripper_width_m, strict=True
+                ):
+                    T = T.copy()
+                    if T[2] <= 0.05:
+                        T[0] += offset_m
+                    rec.on_state(RobotState(T0 + t, q.copy(), np.zeros(7), T, float(w)))
+            for t, poses in zip(ep.t_s[::10], ep.object_poses[::10], strict=True):
+                rec.record_objects(T0 + t, dict(zip(ep.object_names, poses, strict=True)))
+        session.mark(eid, status, task=task, instruction=ep.instruction, bag=rec.result_path,
+                     reason="", placement_error_m=0.004 * (eid + 1))  # fmt: skip
+    return path
+
+
+@pytest.fixture(scope="module")
+def lab_session(experts, tmp_path_factory) -> Path:
+    return record_session(tmp_path_factory.mktemp("lab") / "run", experts, offset_m=0.003)
+
+
+@pytest.fixture(scope="module")
+def sim_session(experts, tmp_path_factory) -> Path:
+    return record_session(tmp_path_factory.mktemp("sim") / "run", experts, backend="sim")
+
+
+def test_pairs_match_experts_and_bags(experts, lab_session):
+    loaded = load_pairs(experts, lab_session)
+    es = load_expert_set(experts)
+    assert [p.episode_id for p in loaded.pairs] == es.episode_ids and loaded.excluded == ()
+    for p in loaded.pairs:
+        ep = es.load(p.episode_id, with_images=False)
+        # the commanded path: start pose, then the chunk2traj targets, chunk of each vertex
+        np.testing.assert_array_equal(p.sim_T_base_tcp[0], ep.init_T_base_tcp)
+        np.testing.assert_array_equal(p.sim_T_base_tcp[1:], ep.target_T_base_tcp)
+        assert list(p.sim_chunk_index[:10]) == [0] * 9 + [1]
+        # the real path: /tcp_pose from the first action on, times from the episode start
+        bag = read_episode_bag(lab_session / f"bags/episode_{p.episode_id:06d}")
+        assert p.real_t_s[0] <= ep.action_t_s[0] + 1e-9 and len(p.real_t_s) >= len(ep.t_s) - 1
+        np.testing.assert_allclose(p.real_T_base_tcp[-1], bag.T_base_tcp[-1])
+        i = target_object(p.task, ep.object_names)
+        np.testing.assert_allclose(p.object_final_sim, ep.object_poses[-1, i, :3])
+        np.testing.assert_allclose(
+            p.object_final_real,
+            ep.object_poses[-10 if len(ep.t_s) % 10 != 1 else -1, i, :3],
+            atol=0.02,
+        )
+        assert p.placement_error_m == pytest.approx(0.004 * (p.episode_id + 1))
+        assert p.success and p.baseline_T_base_tcp is None
+    assert loaded.sources["backend"] == "lab"
+
+
+def test_report_with_sim_baseline_decomposes_the_gap(experts, lab_session, sim_session, tmp_path):
+    calls = []
+    r = build_gap_report(
+        experts,
+        lab_session,
+        sim_session,
+        GapConfig(),
+        progress=lambda d, t, w: calls.append((d, t)),
+    )
+    assert calls[-1] == (8, 8) and len(calls) == 8
+    assert r.n_pairs == 4 and r.decomposition is not None and r.decomposition.n_paired == 4
+    # the 3 mm offset below 5 cm shows in the contact phase of the total, not of the baseline
+    d = r.decomposition
+    assert d.baseline.deviation.contact.mean < 0.001
+    assert d.deviation_difference.contact.mean == pytest.approx(0.003, abs=0.0015)
+    assert r.table.frechet.contact.mean >= 0.003 - 1e-6
+    assert r.objects is not None and r.objects.n == 4 and r.placement is not None
+    assert r.table.success.successes == 4
+    from s2r_cli.gap import write_report
+
+    files = write_report(r, tmp_path / "report")
+    assert files.json.is_file() and "overlays" in files.figures
+
+
+def test_aborted_failed_and_unknown_episodes(experts, tmp_path):
+    run = record_session(
+        tmp_path / "run", experts, statuses={1: "aborted", 2: "failure"}, ids=[0, 1, 2]
+    )
+    # an episode id the expert set does not hold: listed, not compared, not counted
+    s = Session.open(run)
+    s.mark(99, "success", task="push_left_red", instruction="x", bag=None)
+    loaded = load_pairs(experts, run)
+    assert [p.episode_id for p in loaded.pairs] == [0, 2]
+    assert [p.success for p in loaded.pairs] == [True, False]
+    reasons = {x.episode_id: (x.reason, x.success) for x in loaded.excluded}
+    assert reasons[1] == ("aborted: safety stop", None)
+    assert reasons[99][0].startswith("no expert episode 99") and reasons[99][1] is None
+    assert any("not in the session" in n for n in loaded.notes)
+    r = build_gap_report(experts, run)
+    assert (r.table.success.successes, r.table.success.n) == (1, 2)
+
+
+def test_bag_without_pose_topic(experts, tmp_path):
+    run = record_session(tmp_path / "none", experts, with_tcp=False)
+    with pytest.raises(
+        SessionError,
+        match=r"no episode could be compared: episode 0: .*/tcp_pose is present but empty",
+    ) as exc:
+        load_pairs(experts, run)
+    assert "\n" not in str(exc.value)
+    # one bad bag among good ones is listed, or fails the run with strict
+    mixed = record_session(tmp_path / "mixed", experts, ids=[0, 1])
+    shutil.rmtree(mixed / "bags/episode_000001")
+    record_session(tmp_path / "tmp1", experts, ids=[1], with_tcp=False)
+    shutil.copytree(tmp_path / "tmp1/bags/episode_000001", mixed / "bags/episode_000001")
+    loaded = load_pairs(experts, mixed)
+    assert [p.episode_id for p in loaded.pairs] == [0]
+    (x,) = loaded.excluded
+    assert x.episode_id == 1 and "/tcp_pose" in x.reason and x.success is True
+    with pytest.raises(S2RError, match="/tcp_pose"):
+        load_pairs(experts, mixed, strict=True)
+
+
+def test_corrupt_bag_is_listed(experts, tmp_path):
+    run = record_session(tmp_path / "run", experts, ids=[0, 1])
+    (mcap,) = (run / "bags/episode_000001").glob("*.mcap")
+    mcap.write_bytes(mcap.read_bytes()[:100])
+    loaded = load_pairs(experts, run)
+    assert [p.episode_id for p in loaded.pairs] == [0]
+    assert "episode_000001" in loaded.excluded[0].reason
+
+
+def test_session_of_another_expert_set(experts, tmp_path):
+    run = record_session(
+        tmp_path / "task", experts, ids=[0, 1], task_override={1: "push_right_blue"}
+    )
+    with pytest.raises(SessionError, match="episode 1 is 'push_right_blue' but expert episode 1"):
+        load_pairs(experts, run)
+    run = record_session(tmp_path / "targets", experts, ids=[0], target_shift_m=0.02)
+    with pytest.raises(SessionError, match=r"targets differ .* by up to 2.00 cm"):
+        load_pairs(experts, run)
+    other = tmp_path / "other_experts"
+    generate_expert_set(other, Config(), ALL_TASKS[:1], 1, seed=3)  # ids 0 only
+    run = record_session(tmp_path / "ids", experts, ids=[2, 3])
+    with pytest.raises(
+        SessionError, match=r"none of its 2 episode ids \(2..3\) is in the expert set"
+    ):
+        load_pairs(other, run)
+
+
+def test_sessions_without_bags_and_wrong_kinds(experts, lab_session, tmp_path):
+    empty = Session.create(
+        tmp_path / "empty",
+        kind="replay",
+        experts=experts,
+        backend="lab",
+        executor="joint",
+        config={},
+    )
+    with pytest.raises(SessionError, match="holds no episodes"):
+        load_pairs(experts, empty.path)
+    aborted = record_session(
+        tmp_path / "aborted", experts, statuses=dict.fromkeys(range(4), "aborted")
+    )
+    with pytest.raises(SessionError, match="session has no bags"):
+        load_pairs(experts, aborted)
+    ev = record_session(tmp_path / "eval", experts, kind="evaluate", ids=[0])
+    with pytest.raises(SessionError, match="'evaluate' session"):
+        load_pairs(experts, ev)
+    with pytest.raises(InputError, match="baseline must be a 'sim' replay"):
+        load_pairs(experts, lab_session, lab_session)
+    with pytest.raises(SessionError, match="does not exist"):
+        load_pairs(experts, tmp_path / "missing")
+    with pytest.raises(S2RError, match="expert set folder not found"):
+        load_pairs(tmp_path / "nope", lab_session)
+
+
+def test_helpers(experts, lab_session):
+    ep = load_expert_set(experts).load(0, with_images=False)
+    sim, chunk = sim_target_path(ep)
+    assert sim.shape == (65, 7) and chunk.shape == (65,) and chunk[-1] == 7
+    assert target_object("push_left_red", ("red", "blue")) == 0
+    assert target_object("push_right_blue", ("red_cube", "blue_cube")) == 1
+    assert target_object("push_left_green", ("red", "blue")) is None
+    bag = read_episode_bag(lab_session / "bags/episode_000000")
+    t, T = measured_path(bag)
+    first = bag.target_t_s[0] - bag.t_start_s
+    assert t[0] <= first + 1e-9 and (len(t) == 1 or t[1] > first)  # from the first action on
+    assert len(T) == len(t) and t[-1] == pytest.approx(bag.tcp_t_s[-1] - bag.t_start_s)

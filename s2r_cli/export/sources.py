@@ -1,0 +1,251 @@
+"""Where exported episodes come from: a replay/evaluate session, or an expert set.
+
+Both sources give one frame per action, at the moment the action starts:
+
+* session (the real dataset): action boundaries are the stamps of ``/target_pose``; image,
+  measured TCP pose, gripper width and joints are the latest message at or before each
+  boundary (as-of), refused if older than the configured staleness bound; actions are the
+  ``/action_chunk`` messages flattened (those sent but never started, after the last
+  ``/target_pose``, are dropped).
+* expert set (the sim dataset, generated with ``--images``): the images stored at every action
+  start; state and joints as-of ``action_t_s`` on the measured sim path; actions the chunks.
+
+State is ``(x, y, z, qx, qy, qz, qw, gripper_width_m)``, measured, in both.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from s2r_cli.errors import BagError, ExportError
+from s2r_cli.export.config import ExportConfig
+from s2r_cli.export.lerobot_writer import ExportEpisode
+from s2r_cli.recording import topics as tp
+
+SESSION_MARKER = "session.json"
+EXPERT_MARKER = "manifest.json"
+DEFAULT_CAMERA = "front"
+
+
+@dataclass(frozen=True)
+class SourceEpisode:
+    """An episode of a source, before it is loaded."""
+
+    episode_id: int
+    source_id: str  # stable across runs: how resume recognises an exported episode
+    path: Path  # bag folder or episode file
+    status: str  # "success", "failure", "aborted" (sessions), ...
+    reason: str | None = None
+    #: Exported with ``include_failures`` when not a success (False: never, e.g. aborted).
+    exportable_failure: bool = True
+
+
+class Source(Protocol):
+    kind: str
+    path: Path
+
+    def episodes(self) -> list[SourceEpisode]: ...
+
+    def load(self, entry: SourceEpisode) -> ExportEpisode: ...
+
+    def describe(self) -> dict[str, Any]: ...
+
+
+def open_source(path: Path, config: ExportConfig | None = None) -> Source:
+    """The session or expert set at ``path``; ExportError naming both markers otherwise."""
+    config = config or ExportConfig()
+    path = Path(path)
+    if (path / SESSION_MARKER).is_file():
+        return SessionSource(path, config)
+    if (path / EXPERT_MARKER).is_file() or (
+        path.is_dir() and any((d / EXPERT_MARKER).is_file() for d in path.iterdir() if d.is_dir())
+    ):
+        return ExpertSetSource(path, config)
+    what = "does not exist" if not path.exists() else "is neither a session nor an expert set"
+    raise ExportError(
+        f"{path}: {what}: expected {SESSION_MARKER} (a folder from s2r replay / s2r evaluate) "
+        f"or {EXPERT_MARKER} (a folder from s2r generate-experts --images)"
+    )
+
+
+def _camera_name(config: ExportConfig, source_config: Any) -> str:
+    if config.camera_name:
+        return config.camera_name
+    try:
+        name = source_config["camera"]["name"]
+    except (KeyError, TypeError):
+        return DEFAULT_CAMERA
+    return str(name) if str(name).replace("_", "").isalnum() else DEFAULT_CAMERA
+
+
+def _asof(stamps: np.ndarray, ts: np.ndarray, max_staleness_s: float, topic: str) -> np.ndarray:
+    from s2r_cli.recording.reader import asof_indices
+
+    return asof_indices(stamps, ts, max_staleness_s, topic=topic)
+
+
+# -------------------------------------------------------------------------------------- session
+
+
+class SessionSource:
+    """A ``runs/NAME`` folder: ``session.json`` + one bag per episode."""
+
+    kind = "session"
+
+    def __init__(self, path: Path, config: ExportConfig) -> None:
+        from s2r_cli.session import Session
+
+        self.path = Path(path)
+        self.config = config
+        session = Session.open(self.path)  # SessionError naming the file and field if invalid
+        self.session_kind = session.info.kind
+        self.camera = _camera_name(config, session.info.config)
+        self._entries: list[SourceEpisode] = []
+        self._instructions: dict[str, str] = {}
+        for e in session.entries.values():
+            start = e.t_start_unix
+            source_id = (
+                f"{self.session_kind}:{e.episode_id}@{start if start is not None else e.bag}"
+            )
+            reason = e.reason or None
+            if e.bag is None:
+                reason = "no bag recorded" + (f" ({reason})" if reason else "")
+            self._entries.append(
+                SourceEpisode(
+                    e.episode_id,
+                    source_id,
+                    self.path / e.bag if e.bag is not None else self.path,
+                    e.status,
+                    reason,
+                    # An aborted episode is an incomplete recording: never a demonstration.
+                    exportable_failure=e.status == "failure" and e.bag is not None,
+                )
+            )
+            self._instructions[source_id] = e.instruction
+
+    def episodes(self) -> list[SourceEpisode]:
+        return list(self._entries)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": self.kind,
+            "session_kind": self.session_kind,
+            "path": str(self.path.resolve()),
+        }
+
+    def load(self, entry: SourceEpisode) -> ExportEpisode:
+        from s2r_cli.recording.reader import read_episode_bag
+
+        bag = read_episode_bag(entry.path)
+        where = str(bag.path)
+        t = bag.target_t_s
+        if len(t) == 0:
+            raise BagError(f"{where}: {tp.TARGET_POSE} holds no action start")
+        sent = bag.chunks.reshape(-1, 8)
+        if len(sent) < len(t):
+            raise BagError(
+                f"{where}: {len(t)} actions started ({tp.TARGET_POSE}) but {tp.ACTION_CHUNK} holds "
+                f"only {len(sent)}"
+            )
+        actions = np.array(sent[: len(t)], dtype=np.float64)
+        mismatch = np.flatnonzero(actions[:, 7] != bag.target_g)
+        if mismatch.size:
+            i = int(mismatch[0])
+            raise BagError(
+                f"{where}: action {i} at t={t[i]:.6f} s has g={actions[i, 7]:g} in {tp.ACTION_CHUNK} "
+                f"but {tp.GRIPPER_COMMAND} says {bag.target_g[i]:g}: actions and targets do not pair"
+            )
+        if tuple(bag.joint_names[:7]) != tp.ARM_JOINT_NAMES:
+            raise BagError(
+                f"{where}: {tp.JOINT_STATES} joints {list(bag.joint_names[:7])}, expected {list(tp.ARM_JOINT_NAMES)}"
+            )
+        s_bound, i_bound = self.config.max_state_staleness_s, self.config.max_image_staleness_s
+        i_tcp = _asof(bag.tcp_t_s, t, s_bound, f"{where}: {tp.TCP_POSE}")
+        i_grip = _asof(bag.gripper_t_s, t, s_bound, f"{where}: {tp.GRIPPER_WIDTH}")
+        i_joint = _asof(bag.joint_t_s, t, s_bound, f"{where}: {tp.JOINT_STATES}")
+        i_img = _asof(bag.image_t_s, t, i_bound, f"{where}: {tp.IMAGE}")
+        images = bag.images([int(i) for i in i_img])
+        instruction = str(
+            bag.metadata.get("instruction") or self._instructions.get(entry.source_id) or ""
+        )
+        return ExportEpisode(
+            episode_id=entry.episode_id,
+            instruction=instruction,
+            images={self.camera: images},
+            state=np.column_stack([bag.T_base_tcp[i_tcp], bag.gripper_width_m[i_grip]]),
+            action=actions,
+            joints=np.array(bag.q_rad[i_joint], dtype=np.float64),
+            action_t_s=t - bag.t_start_s,
+            source_id=entry.source_id,
+            source_path=where,
+        )
+
+
+# ----------------------------------------------------------------------------------- expert set
+
+
+class ExpertSetSource:
+    """An expert set folder (or a folder of its shard folders) generated with ``--images``."""
+
+    kind = "expert set"
+
+    def __init__(self, path: Path, config: ExportConfig) -> None:
+        from s2r_cli.expert_set import load_expert_set
+
+        self.path = Path(path)
+        self.config = config
+        self.expert_set = load_expert_set(self.path)
+        if not self.expert_set.images:
+            raise ExportError(
+                f"{self.path}: expert set has no camera images; regenerate it with "
+                "s2r generate-experts --images"
+            )
+        cfg = self.expert_set.config.model_dump(mode="json")
+        self.camera = _camera_name(config, cfg)
+        digest = hashlib.sha1(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:10]
+        self._tag = f"experts:seed={self.expert_set.seed}:config={digest}"
+
+    def episodes(self) -> list[SourceEpisode]:
+        out = []
+        for episode_id in self.expert_set.episode_ids:
+            file, entry = self.expert_set.entries[episode_id]
+            out.append(
+                SourceEpisode(
+                    episode_id,
+                    f"{self._tag}:episode={episode_id}",
+                    file,
+                    "success" if entry.success else "failure",
+                    None if entry.success else "the expert failed in simulation",
+                )
+            )
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        return {"kind": self.kind, "path": str(self.path.resolve()), "seed": self.expert_set.seed}
+
+    def load(self, entry: SourceEpisode) -> ExportEpisode:
+        ep = self.expert_set.load(entry.episode_id, with_images=True)
+        if ep.images is None:
+            raise ExportError(
+                f"{entry.path}: episode {entry.episode_id} has no images; regenerate the expert set "
+                "with s2r generate-experts --images"
+            )
+        bound = self.config.max_state_staleness_s
+        idx = _asof(ep.t_s, ep.action_t_s, bound, f"{entry.path}: measured sim path (t_s)")
+        return ExportEpisode(
+            episode_id=ep.episode_id,
+            instruction=ep.instruction,
+            images={self.camera: ep.images},
+            state=np.column_stack([ep.T_base_tcp[idx], ep.gripper_width_m[idx]]),
+            action=ep.chunks.reshape(-1, 8).copy(),
+            joints=ep.q_rad[idx].copy(),
+            action_t_s=np.asarray(ep.action_t_s, dtype=np.float64).copy(),
+            source_id=entry.source_id,
+            source_path=str(entry.path),
+        )

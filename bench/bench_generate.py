@@ -1,8 +1,13 @@
 """Expert generation vs bare PyBullet stepping (issue: <= 1.5x), and episodes/s for 1 and 2 workers.
 
-Baseline: ``stepSimulation`` called as many times as generation stepped, on the same scene, in
-the same process and run. Generation includes planning (interpolation, IK, envelope),
-control, state sampling, success labels and writing the episode files; no images.
+Two baselines, same scene, same process and run:
+  * replayed commands: every episode's motor commands replayed with bare ``stepSimulation``
+    for the same numbers of steps (the same motion, no Python control or sampling) — the
+    like-for-like one the issue asks for;
+  * still scene: the same number of steps with the arm holding still (cheaper per step: no
+    contacts from pushing).
+Generation includes planning (interpolation, IK, envelope), control, state sampling, success
+labels and writing the episode files; no images.
 
     python bench/bench_generate.py [--n-per-task 50]
 """
@@ -25,11 +30,21 @@ from s2r_cli.tasks import ALL_TASKS
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--n-per-task", type=int, default=50)
-    args = ap.parse_args()
+    cli = ap.parse_args()
     cfg = Config()
-    specs = episode_specs(ALL_TASKS, args.n_per_task)
+    specs = episode_specs(ALL_TASKS, cli.n_per_task)
     gen = ExpertGenerator(cfg, images=False)
     gen.generate(specs[0], 0)  # warm-up (first IK/numpy calls)
+    backend = gen.backend
+    original_reset = backend.reset
+    segments: list[tuple[tuple, list]] = []
+
+    def logging_reset(*args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        original_reset(*args, **kwargs)
+        backend.driver.command_log = []
+        segments.append(((args, kwargs), backend.driver.command_log))
+
+    backend.reset = logging_reset  # type: ignore[method-assign]
     steps0 = gen.backend.total_steps
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
@@ -41,18 +56,27 @@ def main() -> None:
                 kept += 1
         gen_s = time.perf_counter() - t0
     steps = gen.backend.total_steps - steps0
+    backend.driver.command_log = None
+    replay_s = 0.0
+    for (args, kwargs), log in segments:
+        original_reset(*args, **kwargs)
+        t0 = time.perf_counter()
+        backend.replay_bare(log)
+        replay_s += time.perf_counter() - t0
     t0 = time.perf_counter()
     gen.backend.step_bare(steps)
     bare_s = time.perf_counter() - t0
     gen.close()
     n = len(specs)
     print(f"episodes: {n} ({kept} kept), physics steps: {steps}")
-    print(f"bare PyBullet stepping (baseline): {bare_s:.2f} s  ({steps / bare_s:,.0f} steps/s)")
+    print(f"baseline, replayed commands:       {replay_s:.2f} s  ({steps / replay_s:,.0f} steps/s)")
+    print(f"baseline, still scene:             {bare_s:.2f} s  ({steps / bare_s:,.0f} steps/s)")
     print(f"generation, 1 worker:              {gen_s:.2f} s  ({n / gen_s:.2f} episodes/s)")
-    print(f"ratio generation / bare stepping:  {gen_s / bare_s:.2f}x  (target <= 1.5x)")
+    print(f"ratio generation / replayed commands: {gen_s / replay_s:.2f}x  (target <= 1.5x)")
+    print(f"ratio generation / still scene:       {gen_s / bare_s:.2f}x")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        generate_expert_set(Path(tmp) / "x", cfg, ALL_TASKS, args.n_per_task, 0, workers=2)
+        generate_expert_set(Path(tmp) / "x", cfg, ALL_TASKS, cli.n_per_task, 0, workers=2)
         two_s = time.perf_counter() - t0
     print(
         f"generate_expert_set, 2 workers:    {two_s:.2f} s  ({n / two_s:.2f} episodes/s, incl. process start)"

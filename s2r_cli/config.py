@@ -114,7 +114,9 @@ class ExpertConfig(_Section):
     approach_z_m: float = Field(0.12, gt=0)
     push_z_m: float = Field(0.025, gt=0)
     retract_z_m: float = Field(0.15, gt=0)
-    standoff_m: float = Field(0.09, gt=0, description="TCP behind the cube centre before pushing (open fingers clear it)")
+    standoff_m: float = Field(
+        0.09, gt=0, description="TCP behind the cube centre before pushing (open fingers clear it)"
+    )
     max_attempts: int = Field(20, ge=1, description="resamples per episode until sim success")
 
 
@@ -146,6 +148,38 @@ class MetricsConfig(_Section):
     contact_z_m: float = Field(0.05, description="z threshold: reaching above, contact below")
 
 
+class ExportConfig(_Section):
+    """How sources become LeRobot frames."""
+
+    fps: int | None = Field(
+        default=None,
+        ge=1,
+        description="dataset fps; None = the action rate measured on the first exported episode "
+        "(1 / median interval between action starts), rounded to an integer",
+    )
+    max_state_staleness_s: float = Field(
+        default=0.05,
+        gt=0,
+        description="as-of bound for /joint_states, /tcp_pose, /gripper/width (>= 100 Hz)",
+    )
+    max_image_staleness_s: float = Field(
+        default=0.25, gt=0, description="as-of bound for camera images at an action start"
+    )
+    camera_name: str | None = Field(
+        default=None,
+        pattern=r"^[A-Za-z0-9_]+$",
+        description="feature observation.images.<name>; None = camera.name of the source's config",
+    )
+    vcodec: str = Field(
+        default="libsvtav1", description="LeRobot video codec (libsvtav1 is its default)"
+    )
+    image_writer_threads: int = Field(
+        default=4,
+        ge=0,
+        description="LeRobot's asynchronous PNG writer threads (0 = write in add_frame)",
+    )
+
+
 class Config(_Section):
     """The whole configuration of a run; saved in every manifest, session and bag."""
 
@@ -160,6 +194,7 @@ class Config(_Section):
     lab: LabConfig = LabConfig()
     recording: RecordingConfig = RecordingConfig()
     metrics: MetricsConfig = MetricsConfig()
+    export: ExportConfig = ExportConfig()
 
     @field_validator("scene")
     @classmethod

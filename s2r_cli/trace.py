@@ -23,28 +23,25 @@ class TraceRecorder:
     ) -> None:
         self._object_poses = object_poses
         self.object_names = object_names
-        self.t_s: list[float] = []
-        self.q_rad: list[F64] = []
-        self.T_base_tcp: list[F64] = []
-        self.gripper_width_m: list[float] = []
-        self.objects: list[F64] = []
+        self.states: list[RobotState] = []
+        self.objects: list[dict[str, F64]] = []
 
     def on_state(self, state: RobotState) -> None:
-        if self.t_s and state.t_s <= self.t_s[-1]:
+        """Keep the sample (drivers hand over fresh arrays; converted once in :meth:`arrays`)."""
+        if self.states and state.t_s <= self.states[-1].t_s:
             return  # one sample per instant
-        self.t_s.append(state.t_s)
-        self.q_rad.append(np.asarray(state.q_rad, dtype=np.float64))
-        self.T_base_tcp.append(np.asarray(state.T_base_tcp, dtype=np.float64))
-        self.gripper_width_m.append(float(state.gripper_width_m))
+        self.states.append(state)
         if self._object_poses is not None:
-            poses = self._object_poses() or {}
-            self.objects.append(np.array([poses[n] for n in self.object_names]))
+            self.objects.append(self._object_poses() or {})
 
     def arrays(self, t0_s: float) -> dict[str, F64]:
+        st = self.states
         return {
-            "t_s": np.asarray(self.t_s) - t0_s,
-            "q_rad": np.asarray(self.q_rad),
-            "T_base_tcp": np.asarray(self.T_base_tcp),
-            "gripper_width_m": np.asarray(self.gripper_width_m),
-            "object_poses": np.asarray(self.objects),
+            "t_s": np.array([s.t_s for s in st]) - t0_s,
+            "q_rad": np.array([s.q_rad for s in st], dtype=np.float64),
+            "T_base_tcp": np.array([s.T_base_tcp for s in st], dtype=np.float64),
+            "gripper_width_m": np.array([s.gripper_width_m for s in st], dtype=np.float64),
+            "object_poses": np.array(
+                [[o[n] for n in self.object_names] for o in self.objects], dtype=np.float64
+            ),
         }

@@ -257,3 +257,11 @@ def test_push_displacement_separates_placement_from_the_push():
     assert o.error_xy_m == pytest.approx(np.hypot(0.02, 0.01))  # placement + short push
     assert o.displacement_along_push_m == pytest.approx(-0.01)  # the push alone
     assert o.displacement_error_xy_m == pytest.approx(0.01)
+
+
+def test_config_from_the_metrics_section():
+    from s2r_cli.config import MetricsConfig
+
+    cfg = GapConfig.from_metrics(MetricsConfig(spacing_m=0.005, contact_z_m=0.04), strict=True)
+    assert (cfg.spacing_m, cfg.z_threshold_m, cfg.strict) == (0.005, 0.04, True)
+    assert cfg.to_dict()["z_threshold_m"] == 0.04

@@ -29,10 +29,10 @@ from types import TracebackType
 from typing import TYPE_CHECKING
 
 import numpy as np
-import pybullet as p
 from numpy.typing import NDArray
 
 from s2r_cli.backends.base import F64, RobotState, StateListener
+from s2r_cli.backends.quiet_pybullet import p
 from s2r_cli.backends.sim_scene import (
     HAND_YAW_RAD,
     SceneIds,

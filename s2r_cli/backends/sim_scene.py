@@ -17,9 +17,9 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
-import pybullet as p
 import pybullet_data
 
+from s2r_cli.backends.quiet_pybullet import p
 from s2r_cli.errors import ConfigError
 
 Vec3 = tuple[float, float, float]

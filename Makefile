@@ -49,7 +49,7 @@ bench: install
 	@for f in bench/bench_*.py; do echo "== $$f"; $(BIN)/python $$f || exit 1; done
 
 docs: install
-	$(BIN)/python scripts/gen_cli_docs.py > docs/cli.md
+	$(BIN)/python docs/gen_cli.py > docs/cli.md
 
 clean:
 	rm -rf $(DEMO) .pytest_cache .mypy_cache .ruff_cache

@@ -93,7 +93,11 @@ class Executor:
         closed = gripper_closed_start
         paths = []
         for T_goal in goal:
-            paths.append(interpolate_unchecked(prev_T, T_goal, self.config.max_step_m, self.config.max_step_rad))
+            paths.append(
+                interpolate_unchecked(
+                    prev_T, T_goal, self.config.max_step_m, self.config.max_step_rad
+                )
+            )
             prev_T = T_goal
         check_poses_in_workspace(np.concatenate(paths), self.safety, "interpolated path")
         for i, (path, T_goal, g) in enumerate(zip(paths, goal, targets.gripper, strict=True)):
@@ -125,16 +129,48 @@ class Executor:
         on_action_start: ActionHook | None = None,
         should_stop: Callable[[], bool] | None = None,
     ) -> None:
-        """Send the plan to ``driver``; ``on_action_start`` runs before each action (the recorder
-        logs the target and grabs a camera frame there)."""
-        for action in plan.actions:
+        """Send the plan to ``driver``. Actions between two gripper changes form one continuous
+        motion (the arm pauses only where the gripper moves, as in the paper);
+        ``on_action_start`` runs as the robot starts towards each action's target (the
+        recorder logs the target and captures a camera frame there)."""
+        for run in _runs(plan.actions):
             if should_stop is not None and should_stop():
-                raise Interrupted(f"stopped before action {action.index}")
+                raise Interrupted(f"stopped before action {run[0].index}")
+            first = run[0]
             if on_action_start is not None:
-                on_action_start(action)
-            if action.gripper_change:
-                driver.set_gripper(action.gripper_closed, listener)
+                on_action_start(first)
+            if first.gripper_change:
+                driver.set_gripper(first.gripper_closed, listener)
             if self.config.kind == "joint":
-                driver.move_joints(action.q_path_rad, listener)
+                lengths = [len(a.q_path_rad) for a in run]
+                path = np.concatenate([a.q_path_rad for a in run])
             else:
-                driver.move_cartesian(action.T_base_path[-1:], listener)
+                lengths = [1] * len(run)
+                path = np.stack([a.T_base_target for a in run])
+            starts = dict(zip(np.cumsum([0, *lengths[:-1]]).tolist(), run, strict=True))
+            del starts[0]  # the first action's hook already ran
+
+            def on_waypoint(j: int, starts: dict[int, ActionPlan] = starts) -> None:
+                action = starts.get(j)
+                if action is None:
+                    return
+                if should_stop is not None and should_stop():
+                    raise Interrupted(f"stopped before action {action.index}")
+                if on_action_start is not None:
+                    on_action_start(action)
+
+            if self.config.kind == "joint":
+                driver.move_joints(path, listener, on_waypoint)
+            else:
+                driver.move_cartesian(path, listener, on_waypoint)
+
+
+def _runs(actions: tuple[ActionPlan, ...]) -> list[list[ActionPlan]]:
+    """Split at every gripper change: each run starts with the action that changes it."""
+    runs: list[list[ActionPlan]] = []
+    for a in actions:
+        if not runs or a.gripper_change:
+            runs.append([a])
+        else:
+            runs[-1].append(a)
+    return runs

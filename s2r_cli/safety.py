@@ -42,7 +42,7 @@ def check_poses_in_workspace(
         i = int(np.argmax(outside))
         raise SafetyError(
             f"{label} pose {i} at {np.round(p[i], 4).tolist()} m is outside the workspace box "
-            f"{list(lo)}..{list(hi)} m (safety.workspace_min_m/max_m)"
+            f"{lo.tolist()}..{hi.tolist()} m (safety.workspace_min_m/max_m)"
         )
     low = p[:, 2] < safety.min_height_above_table_m
     if np.any(low):

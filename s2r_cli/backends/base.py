@@ -16,6 +16,7 @@ During a motion the driver samples the measured state at ``>= 100 Hz`` into a
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -40,6 +41,10 @@ class RobotState:
     gripper_width_m: float
 
 
+#: Called with a waypoint index as the robot starts towards that waypoint.
+WaypointHook = Callable[[int], None]
+
+
 class StateListener(Protocol):
     """Receives state samples while the robot moves (the episode recorder implements it)."""
 
@@ -59,13 +64,26 @@ class RobotDriver(Protocol):
         """The latest measured state."""
         ...
 
-    def move_joints(self, q_path_rad: F64, listener: StateListener | None = None) -> None:
-        """Follow the joint waypoints ``(N, 7)`` in order by joint position control; blocks until
-        done. Samples the state into ``listener`` at >= 100 Hz while moving."""
+    def move_joints(
+        self,
+        q_path_rad: F64,
+        listener: StateListener | None = None,
+        on_waypoint: WaypointHook | None = None,
+    ) -> None:
+        """Follow the joint waypoints ``(N, 7)`` in one continuous motion (no stop at
+        intermediate waypoints) by joint position control; blocks until done. Samples the state
+        into ``listener`` at >= 100 Hz while moving, and calls ``on_waypoint(j)`` once per
+        waypoint, in order, as the robot starts towards waypoint ``j`` (``j = 0`` at the start)."""
         ...
 
-    def move_cartesian(self, T_base_tcp_path: F64, listener: StateListener | None = None) -> None:
-        """Follow absolute TCP waypoints ``(N, 7)`` in the base frame; blocks until done."""
+    def move_cartesian(
+        self,
+        T_base_tcp_path: F64,
+        listener: StateListener | None = None,
+        on_waypoint: WaypointHook | None = None,
+    ) -> None:
+        """Follow absolute TCP waypoints ``(N, 7)`` in the base frame in one motion; blocks until
+        done. ``listener`` and ``on_waypoint`` as in :meth:`move_joints`."""
         ...
 
     def set_gripper(self, closed: bool, listener: StateListener | None = None) -> None:
@@ -92,6 +110,11 @@ class Camera(Protocol):
         """The current RGB image ``(height, width, 3)`` uint8."""
         ...
 
+    def capture(self) -> Callable[[], NDArray[np.uint8]]:
+        """Freeze the scene *now* (fast) and return a function that produces its image (maybe
+        slow; callable from another thread). Lets the robot keep moving while a frame renders."""
+        ...
+
     def close(self) -> None: ...
 
 
@@ -104,9 +127,10 @@ class World(Protocol):
         """Ground-truth ``T_base_object`` per object, or ``None`` if the world cannot know."""
         ...
 
-    def place_object(self, name: str, T_base_object: F64) -> F64:
+    def place_object(self, name: str, T_base_object: F64) -> F64 | None:
         """The operator places ``name`` at (about) the given pose; returns where it really went
-        (the true placement; equal to the request in simulation without placement error)."""
+        (the true placement; equal to the request in simulation without placement error), or
+        ``None`` where nobody measures it (a human operator on the real cell)."""
         ...
 
     def label_success(self, task: str, initial_poses: dict[str, F64]) -> tuple[bool, str]:

@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.backends.base import F64, RobotState, StateListener
+from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
 from s2r_cli.backends.quiet_pybullet import p
 from s2r_cli.backends.sim_scene import (
     HAND_YAW_RAD,
@@ -258,7 +258,12 @@ class SimDriver:
             )
         self._grip_goal_m = width_m
 
-    def move_joints(self, q_path_rad: F64, listener: StateListener | None = None) -> None:
+    def move_joints(
+        self,
+        q_path_rad: F64,
+        listener: StateListener | None = None,
+        on_waypoint: WaypointHook | None = None,
+    ) -> None:
         """Drive through each waypoint of ``(N, 7)`` in turn (see ``SimSceneParams``)."""
         self._sim.require()
         path = check_joint_path(q_path_rad, "sim move_joints")
@@ -270,6 +275,8 @@ class SimDriver:
         steps0, timeouts, err, last = sim.steps, 0, 0.0, len(path) - 1
         log = self.command_log
         for i, row in enumerate(path.tolist()):
+            if on_waypoint is not None:
+                on_waypoint(i)
             self._command_arm(row)
             wp_steps0 = sim.steps
             tol = prm.goal_tolerance_rad if i == last else prm.waypoint_tolerance_rad
@@ -299,7 +306,12 @@ class SimDriver:
         sim.total_steps += sim.steps - steps0
         self.last_motion = MotionReport(len(path), timeouts, sim.steps - steps0, err, self._stop)
 
-    def move_cartesian(self, T_base_tcp_path: F64, listener: StateListener | None = None) -> None:
+    def move_cartesian(
+        self,
+        T_base_tcp_path: F64,
+        listener: StateListener | None = None,
+        on_waypoint: WaypointHook | None = None,
+    ) -> None:
         """Straight lines (interpolated at ``cartesian_step_m``) from the measured TCP through the
         absolute waypoints, by Pinocchio IK and :meth:`move_joints`. IK for the whole path is
         solved before anything moves; an unreachable pose raises ``UnreachableError``."""
@@ -311,10 +323,20 @@ class SimDriver:
         kin = self._kinematics()
         start = self.state()
         poses = [start.T_base_tcp]
+        first_of_target = []  # dense index where the way to each target starts
         for T in targets:
+            first_of_target.append(len(poses) - 1)
             poses.extend(interpolate(poses[-1], T, prm.cartesian_step_m, prm.cartesian_step_rad))
         q_path = kin.ik_path(np.asarray(poses[1:]), start.q_rad)
-        self.move_joints(q_path, listener)
+        hook = None
+        if on_waypoint is not None:
+            starts = {j: i for i, j in enumerate(first_of_target)}
+
+            def hook(j: int) -> None:
+                if j in starts:
+                    on_waypoint(starts[j])
+
+        self.move_joints(q_path, listener, hook)
 
     def _kinematics(self) -> FR3Kinematics:
         if self._kin is None:
@@ -410,6 +432,11 @@ class SimCamera:
         )
         img = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
         return np.ascontiguousarray(img[:, :, :3])
+
+    def capture(self) -> Callable[[], NDArray[np.uint8]]:
+        """Simulated time stands still while PyBullet renders: render now."""
+        img = self.frame()
+        return lambda: img
 
     def project(self, points_base_m: F64) -> F64:
         """Pixel coordinates ``(N, 2)`` (column u, row v) of base-frame points ``(N, 3)``."""

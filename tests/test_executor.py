@@ -125,7 +125,7 @@ def test_the_real_sim_driver_follows_the_targets():
         sim.reset(READY_Q_RAD)
         path = np.array(
             [
-                np.concatenate([T0[:3] + [0.01 * i, 0.005 * i, -0.02 * i], T0[3:]])
+                np.concatenate([T0[:3] + np.array([0.01 * i, 0.005 * i, -0.02 * i]), T0[3:]])
                 for i in range(1, 9)
             ]
         )

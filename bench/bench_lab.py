@@ -1,0 +1,124 @@
+"""Lab backend timings: start-up, sim time vs wall time of motions, render cost and its effect.
+
+Baselines measured in the same run: sim time (``sim.data.time``) for every motion's wall time,
+and the same motion without rendering for the one with a concurrent 10 Hz render loop.
+Prints the machine load, since the lab's real-time factor depends on it.
+
+    .venv/bin/python bench/bench_lab.py
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+
+import numpy as np
+
+from s2r_cli.backends.base import RobotState
+from s2r_cli.backends.lab import LabBackend
+from s2r_cli.backends.lab_render import LabRenderOptions
+from s2r_cli.config import Config
+
+
+class Count:
+    def __init__(self) -> None:
+        self.t: list[float] = []
+
+    def on_state(self, state: RobotState) -> None:
+        self.t.append(state.t_s)
+
+
+def timed_move(lab: LabBackend, path: np.ndarray) -> tuple[float, float, float, float]:
+    """(wall s, sim s, end error mm, median sample interval ms) of one Cartesian waypoint move."""
+    rec = Count()
+    a = lab.world.stats()
+    t0 = time.perf_counter()
+    lab.driver.move_cartesian(path, rec)
+    wall = time.perf_counter() - t0
+    b = lab.world.stats()
+    time.sleep(0.3)
+    err = float(np.linalg.norm(lab.driver.state().T_base_tcp[:3] - path[-1, :3]))
+    return wall, b.sim_time_s - a.sim_time_s, err * 1e3, float(np.median(np.diff(rec.t))) * 1e3
+
+
+def main() -> None:
+    print(f"load average {os.getloadavg()[0]:.2f} on {os.cpu_count()} CPUs")
+    cfg = Config()
+    t0 = time.perf_counter()
+    with LabBackend(cfg) as lab:
+        print(
+            f"LabBackend up in {time.perf_counter() - t0:.2f} s (server process {lab.server_start_s:.2f} s)"
+        )
+        a = lab.world.stats()
+        time.sleep(2.0)
+        b = lab.world.stats()
+        idle = (b.sim_time_s - a.sim_time_s) / (b.wall_time_s - a.wall_time_s)
+        busy = (b.busy_s - a.busy_s) / (b.ticks - a.ticks) * 1e3
+        print(
+            f"idle, client connected: sim/wall {idle:.3f}, server compute {busy:.3f} ms per 1 ms tick"
+        )
+
+        home = lab.driver.state().T_base_tcp.copy()
+        path = np.array([home + np.r_[0.0, 0.01 * i, 0.0, 0, 0, 0, 0] for i in range(1, 17)])
+        back = np.array([home + np.r_[0.0, 0.01 * i, 0.0, 0, 0, 0, 0] for i in range(15, -1, -1)])
+        for df in (0.1, 0.3):
+            lab.driver.set_dynamics_factor(df)
+            wall, sim, err, dt = timed_move(lab, path)
+            print(
+                f"16 Cartesian waypoints 1 cm apart, dynamics {df}: wall {wall:.2f} s, sim {sim:.2f} s "
+                f"(sim/wall {sim / wall:.2f}), end error {err:.3f} mm, sample interval {dt:.1f} ms"
+            )
+            timed_move(lab, back)
+
+        # rendering: blocking frames, and the same move with a 10 Hz render loop beside it
+        lab.camera.frame()
+        ts = []
+        for _ in range(10):
+            t = time.perf_counter()
+            lab.camera.frame()
+            ts.append(time.perf_counter() - t)
+        print(
+            f"frame {cfg.camera.width}x{cfg.camera.height} (no shadows): median {np.median(ts) * 1e3:.0f} ms"
+        )
+        base = timed_move(lab, path)
+        timed_move(lab, back)
+        stop = threading.Event()
+        frames = [0]
+
+        def render_loop() -> None:
+            while not stop.is_set():
+                t = time.perf_counter()
+                lab.camera.frame()
+                frames[0] += 1
+                stop.wait(max(0.0, 0.1 - (time.perf_counter() - t)))
+
+        th = threading.Thread(target=render_loop)
+        th.start()
+        loaded = timed_move(lab, path)
+        stop.set()
+        th.join()
+        timed_move(lab, back)
+        print(
+            f"same move (dynamics 0.3) with a 10 Hz render loop: wall {loaded[0]:.2f} s vs {base[0]:.2f} s "
+            f"without (x{loaded[0] / base[0]:.2f}); sim/wall {loaded[1] / loaded[0]:.2f} vs "
+            f"{base[1] / base[0]:.2f}; {frames[0]} frames"
+        )
+    big = cfg.model_copy(
+        update={"camera": cfg.camera.model_copy(update={"width": 1000, "height": 1000})}
+    )
+    for size_cfg, shadows in ((cfg, True), (big, False), (big, True)):
+        with LabBackend(size_cfg, render_options=LabRenderOptions(shadows=shadows)) as lab2:
+            lab2.camera.frame()
+            ts = []
+            for _ in range(5):
+                t = time.perf_counter()
+                lab2.camera.frame()
+                ts.append(time.perf_counter() - t)
+            w, h = size_cfg.camera.width, size_cfg.camera.height
+            print(f"frame {w}x{h} shadows={shadows}: median {np.median(ts) * 1e3:.0f} ms")
+    print(f"load average {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()

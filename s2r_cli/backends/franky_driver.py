@@ -1,0 +1,374 @@
+"""The robot path of ``lab`` and ``fr3``: an FR3 (real, or franky-sim) driven through ``franky``.
+
+One class, no knowledge of which side of the gap it is on: ``lab`` points it at a loopback
+address, ``fr3`` at the robot's IP. Decisions:
+
+* **Measured TCP = FK(measured q)** with the project's one kinematic model
+  (:class:`~s2r_cli.kinematics.FR3Kinematics`, flange + ``tcp_offset_m``, ``tcp_yaw_rad``), not
+  the robot's ``O_T_EE``: franky-sim 1.0.4 reports the *desired* pose there (its Pinocchio
+  ``data.oMf`` element is aliased and overwritten by the FK of ``q_d`` in the same step; measured
+  here: ``O_T_EE`` == FK(``q_d``) to 1e-6 mm while lagging FK(``q``) by up to 2 cm). On a real FR3
+  both agree; using FK everywhere keeps ``lab`` and ``fr3`` on one code path.
+* **Command frame.** franky's Cartesian targets are for the end-effector frame configured on the
+  robot (Desk, or franky-sim's default: flange + 0.1034 m, -pi/4 about z — the Franka Hand TCP).
+  The driver reads ``F_T_EE`` once at connect and converts TCP targets to it, so a robot whose
+  Desk has no end effector configured (``EE`` = flange) still moves the right point.
+* **Cartesian targets are absolute, in the base frame.** franky's *relative* Cartesian targets
+  are expressed in the end-effector frame, a trap for deltas given in the base frame.
+* **Sampling.** Motions run asynchronously; the calling thread samples ``robot.state`` at
+  ``state_rate_hz`` into the listener until the motion ends. Stamps come from :meth:`now_s`, one
+  host clock (monotonic, anchored to the Unix epoch at connect) for every sample and message.
+* **Gripper width** is read after each gripper action and sampled during it; it is cached
+  during arm motions (each read blocks for a gripper packet; the executor only actuates the
+  gripper in pauses).
+* **Failing fast.** A TCP probe of the robot's command port precedes ``franky.Robot``, so a
+  wrong or dead address fails within ``connect_timeout_s`` with the host in the message.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import socket
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from s2r_cli.backends.base import F64, RobotState, StateListener
+from s2r_cli.config import Config
+from s2r_cli.errors import BackendError
+from s2r_cli.geometry.pose import check_pose, quat_angle
+from s2r_cli.kinematics import FR3Kinematics
+
+#: libfranka's TCP command ports (robot, gripper).
+ROBOT_PORT = 1337
+GRIPPER_PORT = 1338
+
+
+class MotionAborted(BackendError):
+    """A motion was stopped before it finished (``stop()``, Ctrl-C) or failed on the robot."""
+
+
+@dataclass(frozen=True)
+class FrankyDriverConfig:
+    """Everything the driver needs; :meth:`from_config` takes it from the run's :class:`Config`."""
+
+    host: str
+    dynamics_factor: float = 0.3
+    tcp_offset_m: float = 0.1034
+    tcp_yaw_rad: float = -math.pi / 4
+    gripper_open_width_m: float = 0.08
+    gripper_closed_width_m: float = 0.0
+    gripper_speed_m_s: float = 0.1
+    gripper_force_n: float = 20.0
+    grasp_epsilon_inner_m: float = 0.005
+    state_rate_hz: float = 200.0
+    connect_timeout_s: float = 3.0
+    enforce_realtime: bool = False
+    recover_on_connect: bool = True
+
+    @classmethod
+    def from_config(cls, cfg: Config, host: str, **overrides: object) -> FrankyDriverConfig:
+        values: dict[str, object] = {
+            "host": host,
+            "dynamics_factor": cfg.executor.dynamics_factor,
+            "tcp_offset_m": cfg.robot.tcp_offset_m,
+            "tcp_yaw_rad": cfg.robot.tcp_yaw_rad,
+            "gripper_open_width_m": cfg.robot.gripper_open_width_m,
+            "gripper_closed_width_m": cfg.robot.gripper_closed_width_m,
+            "gripper_speed_m_s": cfg.robot.gripper_speed_m_s,
+            "gripper_force_n": cfg.robot.gripper_force_n,
+            # sample above the recording rate, never below 100 Hz
+            "state_rate_hz": max(2.0 * cfg.recording.state_rate_hz, 100.0),
+        }
+        values.update(overrides)
+        return cls(**values)  # type: ignore[arg-type]
+
+
+def probe_tcp(host: str, port: int, timeout_s: float, what: str = "robot") -> None:
+    """Raise :class:`BackendError` naming ``host`` unless something accepts TCP on ``port``."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout_s):
+            pass
+    except ConnectionRefusedError:
+        raise BackendError(
+            f"{what} at {host}: connection refused on port {port} (nothing listening there; "
+            "is the robot on, FCI activated, the address right?)"
+        ) from None
+    except TimeoutError:
+        raise BackendError(
+            f"{what} at {host}: no answer on port {port} within {timeout_s:g} s"
+        ) from None
+    except OSError as exc:
+        raise BackendError(
+            f"{what} at {host}: cannot connect to port {port}: {exc.strerror or exc}"
+        ) from None
+
+
+class FrankyDriver:
+    """:class:`~s2r_cli.backends.base.RobotDriver` over ``franky.Robot`` + ``franky.Gripper``."""
+
+    def __init__(self, config: FrankyDriverConfig, name: str = "fr3") -> None:
+        if not 0.0 < config.dynamics_factor <= 1.0:
+            raise BackendError(f"dynamics_factor must be in (0, 1], got {config.dynamics_factor}")
+        if not config.state_rate_hz >= 100.0:
+            raise BackendError(f"state_rate_hz must be >= 100, got {config.state_rate_hz}")
+        self.config = config
+        self.name = name
+        self.host = config.host
+        self._mono0 = time.monotonic()
+        self._epoch0 = time.time()
+        self._lock = threading.RLock()  # one motion / gripper action at a time
+        self._read_lock = threading.Lock()
+        self._stop_requested = threading.Event()
+        self._closed = False
+        self._kin = FR3Kinematics(config.tcp_offset_m, config.tcp_yaw_rad)
+
+        import franky
+
+        self._franky = franky
+        #: every franky error derives from one of these (GripperException stands apart)
+        self._errors: tuple[type[BaseException], ...] = (franky.Exception, franky.GripperException)
+        probe_tcp(self.host, ROBOT_PORT, config.connect_timeout_s)
+        rt = (
+            franky.RealtimeConfig.Enforce
+            if config.enforce_realtime
+            else franky.RealtimeConfig.Ignore
+        )
+        try:
+            self._robot = franky.Robot(self.host, realtime_config=rt)
+        except self._errors as exc:
+            raise BackendError(f"robot at {self.host}: {type(exc).__name__}: {exc}") from None
+        probe_tcp(self.host, GRIPPER_PORT, config.connect_timeout_s, what="gripper")
+        try:
+            self._gripper = franky.Gripper(self.host)
+        except self._errors as exc:
+            raise BackendError(f"gripper at {self.host}: {type(exc).__name__}: {exc}") from None
+        try:
+            if config.recover_on_connect and self._robot.has_errors:
+                self._robot.recover_from_errors()
+            self._robot.relative_dynamics_factor = franky.RelativeDynamicsFactor(
+                config.dynamics_factor
+            )
+            s = self._robot.state
+            F_T_tcp = franky.Affine(
+                [0.0, 0.0, config.tcp_offset_m],
+                [0.0, 0.0, math.sin(config.tcp_yaw_rad / 2), math.cos(config.tcp_yaw_rad / 2)],
+            )
+            #: configured EE frame -> project TCP (identity on franky-sim and a Desk with the hand)
+            self._EE_T_tcp = s.F_T_EE.inverse * F_T_tcp
+            self._tcp_T_EE = self._EE_T_tcp.inverse
+            self._width_m = float(self._gripper.width)
+            # Cross-check at rest: the robot's own EE pose vs our FK (a wrong TCP config shows here)
+            T_robot = s.O_T_EE * self._EE_T_tcp
+            T_fk = self._kin.fk(np.asarray(s.q, dtype=np.float64))
+            #: position / angle between the robot's reported TCP and FK(q) at connect
+            self.connect_tcp_check = (
+                float(np.linalg.norm(np.asarray(T_robot.translation) - T_fk[:3])),
+                float(quat_angle(np.asarray(T_robot.quaternion), T_fk[3:])),
+            )
+        except self._errors as exc:
+            raise BackendError(f"robot at {self.host}: {type(exc).__name__}: {exc}") from None
+
+    def set_dynamics_factor(self, value: float) -> None:
+        """Scale of franky's velocity/acceleration/jerk limits for the next motions, in (0, 1]."""
+        if not 0.0 < value <= 1.0:
+            raise BackendError(f"dynamics_factor must be in (0, 1], got {value}")
+        self._robot.relative_dynamics_factor = self._franky.RelativeDynamicsFactor(float(value))
+
+    # -- clock and state ------------------------------------------------------------------------
+
+    def now_s(self) -> float:
+        """Seconds since the Unix epoch on a monotonic host clock (anchored at connect)."""
+        return self._epoch0 + (time.monotonic() - self._mono0)
+
+    @property
+    def EE_T_tcp(self) -> F64:
+        """The configured end-effector frame -> hand TCP, as a pose 7-vector (for diagnostics)."""
+        return np.array([*self._EE_T_tcp.translation, *self._EE_T_tcp.quaternion], dtype=np.float64)
+
+    def _sample(self) -> RobotState:
+        with self._read_lock:  # one state read and one FK (not thread-safe) at a time
+            s = self._robot.state
+            t = self.now_s()
+            q = np.array(s.q, dtype=np.float64)
+            pose = self._kin.fk(q)
+        return RobotState(
+            t_s=t,
+            q_rad=q,
+            dq_rad_s=np.array(s.dq, dtype=np.float64),
+            T_base_tcp=pose,
+            gripper_width_m=self._width_m,
+        )
+
+    def state(self) -> RobotState:
+        self._check_open()
+        try:
+            return self._sample()
+        except self._errors as exc:
+            raise BackendError(f"robot at {self.host}: cannot read state: {exc}") from None
+
+    # -- motions --------------------------------------------------------------------------------
+
+    def move_joints(self, q_path_rad: F64, listener: StateListener | None = None) -> None:
+        path = np.asarray(q_path_rad, dtype=np.float64)
+        if path.ndim != 2 or path.shape[1] != 7 or len(path) == 0 or not np.all(np.isfinite(path)):
+            raise BackendError(
+                f"move_joints: expected a finite (N, 7) joint path, got shape {path.shape}"
+            )
+        f = self._franky
+        motion = f.JointWaypointMotion(
+            [f.JointWaypoint(f.JointState(q), f.ReferenceType.Absolute) for q in path]
+        )
+        self._run(motion, listener, f"joint path of {len(path)} waypoints")
+
+    def move_cartesian(self, T_base_tcp_path: F64, listener: StateListener | None = None) -> None:
+        poses = check_pose(T_base_tcp_path, "Cartesian path")
+        if poses.ndim != 2 or len(poses) == 0:
+            raise BackendError(
+                f"move_cartesian: expected an (N, 7) pose path, got shape {poses.shape}"
+            )
+        f = self._franky
+        waypoints = []
+        for p in poses:
+            T_base_ee = f.Affine(p[:3], p[3:]) * self._tcp_T_EE
+            waypoints.append(f.CartesianWaypoint(f.RobotPose(T_base_ee), f.ReferenceType.Absolute))
+        self._run(
+            f.CartesianWaypointMotion(waypoints),
+            listener,
+            f"Cartesian path of {len(poses)} waypoints",
+        )
+
+    def _run(self, motion: object, listener: StateListener | None, what: str) -> None:
+        self._check_open()
+        with self._lock:
+            self._stop_requested.clear()
+            try:
+                self._robot.move(motion, asynchronous=True)
+                self._follow(
+                    lambda timeout: bool(self._robot.join_motion(timeout=timeout)), listener
+                )
+            except self._errors as exc:
+                self._recover()
+                if self._stop_requested.is_set():
+                    raise MotionAborted(
+                        f"robot at {self.host}: {what} stopped on request"
+                    ) from None
+                raise MotionAborted(f"robot at {self.host}: {what} failed: {exc}") from None
+            except BaseException:  # Ctrl-C or a failing listener: do not leave the arm moving
+                self._halt()
+                raise
+            if self._stop_requested.is_set():
+                raise MotionAborted(f"robot at {self.host}: {what} stopped on request")
+
+    def _follow(self, wait: object, listener: StateListener | None) -> None:
+        """Sample into ``listener`` at the configured rate until ``wait(timeout)`` is True."""
+        period = 1.0 / self.config.state_rate_hz
+        next_t = time.monotonic()
+        while True:
+            if listener is not None:
+                listener.on_state(self._sample())
+            next_t += period
+            now = time.monotonic()
+            if next_t < now - period:  # fell behind (slow listener): do not burst
+                next_t = now
+            if wait(max(0.0, next_t - now)):  # type: ignore[operator]
+                break
+        if listener is not None:
+            listener.on_state(self._sample())
+
+    def _halt(self) -> None:
+        with contextlib.suppress(BaseException):
+            self._robot.stop()
+        with contextlib.suppress(BaseException):
+            self._robot.join_motion(timeout=2.0)
+        self._recover()
+
+    def _recover(self) -> None:
+        with contextlib.suppress(BaseException):
+            if self._robot.has_errors:
+                self._robot.recover_from_errors()
+
+    # -- gripper --------------------------------------------------------------------------------
+
+    def set_gripper(self, closed: bool, listener: StateListener | None = None) -> None:
+        self._check_open()
+        c = self.config
+        with self._lock:
+            self._stop_requested.clear()
+            try:
+                if closed:
+                    # Any final width counts as success: closing on nothing (pushing with closed
+                    # fingers) and closing on an object are both fine; the force is limited.
+                    fut = self._gripper.grasp_async(
+                        c.gripper_closed_width_m,
+                        c.gripper_speed_m_s,
+                        c.gripper_force_n,
+                        epsilon_inner=c.grasp_epsilon_inner_m,
+                        epsilon_outer=1.0,
+                    )
+                else:
+                    fut = self._gripper.move_async(c.gripper_open_width_m, c.gripper_speed_m_s)
+
+                def wait(timeout: float) -> bool:
+                    done = bool(fut.wait(timeout))
+                    self._width_m = float(self._gripper.width)
+                    return done
+
+                self._follow(wait, listener)
+                ok = bool(fut.get())
+            except self._errors as exc:
+                raise MotionAborted(
+                    f"gripper at {self.host}: {'close' if closed else 'open'} failed: {exc}"
+                ) from None
+            except BaseException:
+                with contextlib.suppress(BaseException):
+                    self._gripper.stop()
+                raise
+            if self._stop_requested.is_set():
+                raise MotionAborted(f"gripper at {self.host}: stopped on request")
+            if not ok:
+                raise MotionAborted(
+                    f"gripper at {self.host}: {'close' if closed else 'open'} did not succeed "
+                    f"(width {self._width_m:.4f} m)"
+                )
+
+    @property
+    def gripper_width_m(self) -> float:
+        return self._width_m
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    def stop(self) -> None:
+        """Stop arm and gripper motion; the running ``move_*``/``set_gripper`` raises MotionAborted."""
+        if self._closed:
+            return
+        self._stop_requested.set()
+        with contextlib.suppress(BaseException):
+            self._robot.stop()
+        with contextlib.suppress(BaseException):
+            self._gripper.stop_async()
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BackendError(f"robot at {self.host}: driver is closed")
+
+    def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        with contextlib.suppress(BaseException):
+            if self._robot.is_in_control:
+                self._robot.stop()
+                self._robot.join_motion(timeout=2.0)
+        # franky closes its sockets when the objects go
+        self._robot = None  # type: ignore[assignment]
+        self._gripper = None  # type: ignore[assignment]
+
+    def __enter__(self) -> FrankyDriver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

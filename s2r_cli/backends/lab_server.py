@@ -1,0 +1,446 @@
+"""The lab's robot cell: a franky-sim MuJoCo server in its own process, on a loopback address.
+
+The child process runs the simulation at 1 kHz (real time) and speaks the libfranka protocol, so
+the robot is driven through ``franky`` exactly like a real FR3 (see ``franky_driver``). Besides
+the robot, the same process answers a small control channel (a ``multiprocessing`` pipe; only our
+own child is on the other end) for what belongs to the *lab*, not to the robot path:
+
+* ``poses``: ground-truth cube poses from ``sim.data`` (for success labels and recording);
+* ``place``: the lab operator's hands — write a cube's free-joint ``qpos`` (teleport, at rest);
+* ``time`` / ``qpos``: simulation time and the joint state a renderer needs;
+* ``stats``: sim time vs wall time of the loop (the lab is only "real time" when the CPU allows).
+
+Rendering is *not* done here: a render thread in this process halves the server's speed through
+the GIL (measured in DESIGN.md); see ``lab_render``.
+
+World origin = robot base; table top at ``z = 0``; initial joints = the ready pose.
+"""
+
+from __future__ import annotations
+
+import atexit
+import contextlib
+import dataclasses
+import itertools
+import logging
+import subprocess
+import threading
+import time
+import weakref
+import xml.etree.ElementTree as ET
+from collections.abc import Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection
+from typing import Any
+
+import numpy as np
+
+from s2r_cli.backends.child_process import ParentWatch, child_main, spawn_child, stop_child
+from s2r_cli.backends.lab_scene import (
+    LabSceneExtras,
+    add_lab_scene,
+    joint_name,
+    quat_wxyz_from_xyzw,
+    quat_xyzw_from_wxyz,
+)
+from s2r_cli.config import CameraConfig, SceneConfig
+from s2r_cli.errors import BackendError
+from s2r_cli.geometry.pose import check_pose
+
+F64 = np.ndarray
+
+#: Simulation step of franky-sim (its control loop runs one step per libfranka cycle).
+SIM_DT_S = 0.001
+
+
+@dataclass(frozen=True)
+class LabServerOptions:
+    """How the server process runs.
+
+    ``hosts``: loopback addresses to try in order (ports are libfranka's fixed 1337/1338, so a
+    free *address* is chosen). ``realtime_factor``: 1.0 = real time. ``max_lag_s``: the loop
+    catches up on late ticks (absolute deadlines) up to this lag, then resynchronises, so a
+    stall does not make the robot sprint afterwards. ``start_timeout_s``: for the child to come up.
+    ``gripper_state_every_n_ticks``: franky-sim streams the gripper state at 1 kHz like the arm's;
+    n > 1 sends it every n-th tick (each UDP send is ~0.25 ms of the 1 ms tick under load; no
+    clear gain measured here, hence 1; a gripper read then waits up to n ms).
+    ``velocity_feedforward``: franky-sim's joint controller is
+    ``kp (q_d - q) - kv dq``, which lags a moving target by ``kv/kp * v`` (0.1 s: the TCP trails
+    the command by ~1 cm per 0.1 m/s and is still travelling when franky reports the motion done);
+    this adds ``kv dq_d`` (``dq_d`` from the commanded joint positions), i.e. ``kp (q_d - q) +
+    kv (dq_d - dq)``, the structure of the real FR3's joint impedance controller.
+    ``joint_kp`` / ``joint_kv``: franky-sim's gains, except joint 7's damping, halved: its PD runs
+    explicitly at 1 ms and with ``kv = 200`` the light wrist (~0.08 kg m^2 with armature) is past
+    the explicit-damping bound ``kv dt / I < 2``; after a motion it chattered at 500 Hz
+    (|dq7| = 0.077 rad/s with q7 still to 1e-4 rad, measured here). ``kv = 100`` is still
+    overdamped (damping ratio ~4).
+    """
+
+    hosts: tuple[str, ...] = ()
+    realtime_factor: float = 1.0
+    max_lag_s: float = 0.02
+    start_timeout_s: float = 60.0
+    request_timeout_s: float = 10.0
+    gripper_state_every_n_ticks: int = 1
+    velocity_feedforward: bool = True
+    joint_kp: tuple[float, ...] = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
+    joint_kv: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 100.0)
+
+
+def loopback_candidates(preferred: str = "127.0.0.1", n: int = 254) -> tuple[str, ...]:
+    """``preferred`` first, then ``127.0.0.2`` ... (every 127/8 address is loopback on Linux)."""
+    rest = [f"127.0.0.{i}" for i in range(1, n + 1) if f"127.0.0.{i}" != preferred]
+    return (preferred, *rest)
+
+
+@dataclass(frozen=True)
+class ServerStats:
+    """Loop statistics since start: ``sim_time_s`` vs ``wall_time_s``; ``ratio`` = sim / wall."""
+
+    sim_time_s: float
+    wall_time_s: float
+    ticks: int
+    late_ticks: int
+    resyncs: int
+    busy_s: float
+
+    @property
+    def busy_per_tick_s(self) -> float:
+        """Mean compute time of one 1 ms tick (>= 1 ms means the loop cannot keep real time)."""
+        return self.busy_s / self.ticks if self.ticks else float("nan")
+
+    @property
+    def ratio(self) -> float:
+        return self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else float("nan")
+
+
+# --------------------------------------------------------------------------------------------
+# child side
+# --------------------------------------------------------------------------------------------
+
+
+def _throttle_gripper_state(server: Any, every_n: int) -> None:
+    """Send the gripper's UDP state only every ``every_n``-th tick (instance-level override of
+    franky-sim's ``FrankaGripperServer.send_state``; commands are still processed every tick)."""
+    if every_n <= 1:
+        return
+    for rs in server.robot_servers:
+        gs = rs.gripper_server
+        if gs is None:
+            continue
+        send, ticks = gs.send_state, itertools.count()
+
+        def throttled(send: Any = send, ticks: Any = ticks) -> None:
+            if next(ticks) % every_n == 0:
+                send()
+
+        gs.send_state = throttled
+
+
+#: joint velocity bound for the feed-forward estimate (FR3 dq_max, DESIGN.md)
+_DQ_MAX = np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
+
+
+def _add_velocity_feedforward(robot: Any) -> None:
+    """Instance-level override of franky-sim's joint position controller: add ``kv * dq_d``.
+
+    ``dq_d`` is the finite difference of successive *distinct* commanded targets over the ticks
+    between them (a tick without a new UDP command repeats the target: keep the last estimate;
+    three repeats mean the target stopped). franky-sim's own body of the controller stays; the
+    extra torque goes through its ``torque_control`` (clipping, gravity)."""
+    kv = np.asarray(robot.kv, dtype=np.float64)
+    plain_jpc, plain_torque = robot._joint_position_control, robot.torque_control
+    est: dict[str, Any] = {"q": None, "n": 0, "dq": np.zeros(7), "in_jpc": False}
+
+    def joint_position_control(target_q: np.ndarray) -> None:
+        q = np.asarray(target_q, dtype=np.float64)
+        est["n"] += 1
+        if est["q"] is None or q.shape != (7,):
+            est["dq"] = np.zeros(7)
+            est["q"], est["n"] = q.copy(), 0
+        elif not np.array_equal(q, est["q"]):
+            est["dq"] = np.clip((q - est["q"]) / (est["n"] * SIM_DT_S), -_DQ_MAX, _DQ_MAX)
+            est["q"], est["n"] = q.copy(), 0
+        elif est["n"] >= 3:
+            est["dq"] = np.zeros(7)
+        est["in_jpc"] = True
+        try:
+            plain_jpc(target_q)
+        finally:
+            est["in_jpc"] = False
+
+    def torque_control(torques: Any, has_new_command: bool = True) -> None:
+        if est["in_jpc"]:
+            torques = np.asarray(torques, dtype=np.float64) + kv * est["dq"]
+        plain_torque(torques, has_new_command)
+
+    robot._joint_position_control = joint_position_control
+    robot.torque_control = torque_control
+
+
+def _server_main(conn: Connection, watch: ParentWatch) -> None:
+    logging.getLogger("franky_sim").setLevel(logging.ERROR)
+    try:
+        scene_cfg, camera_cfg, extras, initial_q, initial_width_m, options = conn.recv()
+        import mujoco
+        from franky_sim import SimulationServer
+        from franky_sim.mujoco_simulator import MujocoSimulator
+
+        sim = MujocoSimulator()
+        sim.init()
+        robot = sim.add_robot(
+            initial_q=initial_q,
+            initial_hand_width=initial_width_m,
+            kp=tuple(options.joint_kp),
+            kv=tuple(options.joint_kv),
+        )
+        if options.velocity_feedforward:
+            _add_velocity_feedforward(robot)
+        add_lab_scene(sim.scene, sim.worldbody, scene_cfg, camera_cfg, extras)
+        xml = ET.tostring(sim.scene, encoding="unicode")
+        server = SimulationServer(sim, hostname_candidates=list(options.hosts))
+        server.init()
+        _throttle_gripper_state(server, options.gripper_state_every_n_ticks)
+        model, data = sim.model, sim.data
+        cubes: dict[str, tuple[int, int, int]] = {}
+        for cube in scene_cfg.cubes:
+            jid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, joint_name(cube.name))
+            bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, cube.name)
+            cubes[cube.name] = (bid, int(model.jnt_qposadr[jid]), int(model.jnt_dofadr[jid]))
+        conn.send(("ready", {"host": robot.hostname, "xml": xml, "nq": int(model.nq)}))
+    except Exception as exc:  # reported to the parent as one line
+        with contextlib.suppress(Exception):
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        return
+
+    def pose_of(name: str) -> list[float]:
+        bid = cubes[name][0]
+        quat = quat_xyzw_from_wxyz(data.xquat[bid])
+        if quat[3] < 0.0:  # w >= 0, as everywhere in s2r
+            quat = -quat
+        return [*data.xpos[bid].tolist(), *quat.tolist()]
+
+    def place(name: str, pose: Sequence[float]) -> list[float]:
+        _, qadr, dadr = cubes[name]
+        data.qpos[qadr : qadr + 3] = pose[:3]
+        data.qpos[qadr + 3 : qadr + 7] = quat_wxyz_from_xyzw(np.asarray(pose[3:7]))
+        data.qvel[dadr : dadr + 6] = 0.0
+        mujoco.mj_forward(model, data)
+        return pose_of(name)
+
+    dt_wall = SIM_DT_S / options.realtime_factor
+    t0 = time.perf_counter()
+    deadline = t0
+    ticks = late = resyncs = 0
+    busy_s = 0.0
+    sim_t0 = float(data.time)
+    try:
+        while True:
+            t_tick = time.perf_counter()
+            server.run_once(realtime=False)
+            ticks += 1
+            while conn.poll():
+                try:
+                    msg = conn.recv()
+                except EOFError:  # the parent closed its end
+                    return
+                cmd, args = msg[0], msg[1:]
+                try:
+                    if cmd == "stop":
+                        conn.send(("ok", None))
+                        return
+                    if cmd == "poses":
+                        reply: Any = {name: pose_of(name) for name in cubes}
+                    elif cmd == "place":
+                        reply = place(args[0], args[1])
+                    elif cmd == "time":
+                        reply = float(data.time)
+                    elif cmd == "qpos":
+                        reply = (float(data.time), data.qpos.copy())
+                    elif cmd == "stats":
+                        reply = (
+                            float(data.time) - sim_t0,
+                            time.perf_counter() - t0,
+                            ticks,
+                            late,
+                            resyncs,
+                            busy_s,
+                        )
+                    else:
+                        raise ValueError(f"unknown lab request {cmd!r}")
+                    conn.send(("ok", reply))
+                except (EOFError, BrokenPipeError):
+                    return
+                except Exception as exc:
+                    conn.send(("error", f"{type(exc).__name__}: {exc}"))
+            if ticks % 100 == 0 and not watch.alive():
+                return
+            deadline += dt_wall
+            now = time.perf_counter()
+            busy_s += now - t_tick
+            delay = deadline - now
+            if delay > 0:
+                time.sleep(delay)
+            else:
+                late += 1
+                if -delay > options.max_lag_s:
+                    deadline = time.perf_counter()
+                    resyncs += 1
+    finally:
+        with contextlib.suppress(Exception):
+            server.cleanup()
+        with contextlib.suppress(Exception):
+            sim.cleanup()
+
+
+# --------------------------------------------------------------------------------------------
+# parent side
+# --------------------------------------------------------------------------------------------
+
+
+def _shutdown(proc: subprocess.Popen[bytes], conn: Connection, lock: threading.Lock) -> None:
+    with contextlib.suppress(Exception), lock:
+        conn.send(("stop",))
+        if conn.poll(2.0):
+            conn.recv()
+    with contextlib.suppress(Exception):
+        conn.close()
+    stop_child(proc)
+
+
+class LabServer:
+    """Starts the franky-sim server process; ``host`` is where franky connects.
+
+    Closed by :meth:`close`, by the context manager, by garbage collection, and at interpreter
+    exit; the child also exits by itself when this process dies.
+    """
+
+    def __init__(
+        self,
+        scene_cfg: SceneConfig,
+        camera_cfg: CameraConfig,
+        initial_q: Sequence[float],
+        initial_width_m: float = 0.08,
+        extras: LabSceneExtras = LabSceneExtras(),
+        options: LabServerOptions = LabServerOptions(),
+    ) -> None:
+        if not options.hosts:
+            options = dataclasses.replace(options, hosts=loopback_candidates())
+        self.options = options
+        self.object_names: tuple[str, ...] = tuple(c.name for c in scene_cfg.cubes)
+        self._lock = threading.Lock()
+        self.host: str = "(starting)"
+        t_start = time.perf_counter()
+        self._proc, self._conn = spawn_child(__name__)
+        self._finalizer = weakref.finalize(self, _shutdown, self._proc, self._conn, self._lock)
+        atexit.register(self._finalizer)
+        try:
+            self._conn.send(
+                (
+                    scene_cfg,
+                    camera_cfg,
+                    extras,
+                    tuple(float(v) for v in initial_q),
+                    float(initial_width_m),
+                    options,
+                )
+            )
+            info = self._wait_ready(options.start_timeout_s)
+        except BaseException:
+            self.close()
+            raise
+        self.host = str(info["host"])
+        self.xml: str = info["xml"]
+        self.nq: int = info["nq"]
+        self.start_s = time.perf_counter() - t_start
+
+    def _wait_ready(self, timeout_s: float) -> dict[str, Any]:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if self._conn.poll(0.05):
+                try:
+                    kind, payload = self._conn.recv()
+                except EOFError:
+                    break
+                if kind == "ready":
+                    return dict(payload)
+                raise BackendError(f"lab server failed to start: {payload}")
+            if self._proc.poll() is not None:
+                break
+        if self._proc.poll() is None:
+            raise BackendError(f"lab server did not start within {timeout_s:.0f} s")
+        raise BackendError(
+            f"lab server process exited during start (exit code {self._proc.returncode})"
+        )
+
+    # -- requests ------------------------------------------------------------------------------
+
+    def _request(self, *msg: Any) -> Any:
+        with self._lock:
+            if self._conn.closed:
+                raise BackendError("lab server is closed")
+            try:
+                self._conn.send(msg)
+                if not self._conn.poll(self.options.request_timeout_s):
+                    raise BackendError(
+                        f"lab server at {self.host} did not answer {msg[0]!r} within "
+                        f"{self.options.request_timeout_s:.0f} s"
+                    )
+                kind, payload = self._conn.recv()
+            except (EOFError, BrokenPipeError, ConnectionResetError, OSError) as exc:
+                raise BackendError(
+                    f"lab server at {self.host} is gone ({type(exc).__name__})"
+                ) from None
+        if kind != "ok":
+            raise BackendError(f"lab server at {self.host}: {payload}")
+        return payload
+
+    def object_poses(self) -> dict[str, F64]:
+        """Ground-truth ``T_base_object`` of every cube (lab knowledge, not the robot's)."""
+        raw = self._request("poses")
+        return {name: np.asarray(p, dtype=np.float64) for name, p in raw.items()}
+
+    def place(self, name: str, T_base_object: F64) -> F64:
+        """Teleport cube ``name`` to the pose, at rest; returns the pose read back."""
+        if name not in self.object_names:
+            raise BackendError(
+                f"lab has no object {name!r}; objects: {', '.join(self.object_names)}"
+            )
+        pose = check_pose(T_base_object, f"placement of {name}")
+        return np.asarray(self._request("place", name, pose.tolist()), dtype=np.float64)
+
+    def sim_time_s(self) -> float:
+        return float(self._request("time"))
+
+    def qpos(self) -> tuple[float, F64]:
+        """``(sim time, full MuJoCo qpos)`` — what the renderer needs to draw the current scene."""
+        t, q = self._request("qpos")
+        return float(t), np.asarray(q, dtype=np.float64)
+
+    def stats(self) -> ServerStats:
+        return ServerStats(*self._request("stats"))
+
+    # -- lifecycle ------------------------------------------------------------------------------
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    def is_alive(self) -> bool:
+        return self._proc.poll() is None
+
+    def close(self) -> None:
+        """Stop the server process (idempotent)."""
+        self._finalizer()
+        with contextlib.suppress(Exception):
+            atexit.unregister(self._finalizer)
+
+    def __enter__(self) -> LabServer:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+if __name__ == "__main__":
+    child_main(_server_main)

@@ -1,14 +1,14 @@
 """The Cartesian-pointer guide (paper Sec. III-A): the robot shows where each object goes.
 
-For each object of the expert episode: the TCP moves above the object's simulated position,
-descends to pointing height, the operator places the object under the gripper and confirms,
-and the robot retracts. In the lab the operator is simulated, with a placement error, and the
+For each object (of an expert episode, or of a sampled evaluation scene: :class:`PlacementTargets`):
+the TCP moves above the object's target position, descends to pointing height, the operator places
+the object under the gripper and confirms, and the robot retracts. In the lab the operator is simulated, with a placement error, and the
 true placement is known and recorded; with a human operator it is not.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -63,25 +63,55 @@ class CalibrationResult:
         }
 
 
-def calibrate_episode(
+@dataclass(frozen=True)
+class PlacementTargets:
+    """Where the guide shows each object: ``T_base_object`` per object name (in placement order)
+    and the TCP orientation ``quat_xyzw`` the pointer keeps while showing them."""
+
+    object_names: tuple[str, ...]
+    T_base_objects: F64  # (n_obj, 7)
+    quat_xyzw: F64  # (4,)
+
+    @classmethod
+    def from_episode(cls, episode: ExpertEpisode) -> PlacementTargets:
+        """The objects of an expert episode where its simulation had them, pointed at with its
+        initial TCP orientation."""
+        return cls(
+            tuple(episode.object_names),
+            np.asarray(episode.init_object_poses, dtype=np.float64),
+            np.asarray(episode.init_T_base_tcp[3:], dtype=np.float64),
+        )
+
+    @classmethod
+    def from_poses(cls, T_base_objects: Mapping[str, F64], quat_xyzw: F64) -> PlacementTargets:
+        """Objects at the given poses (a sampled evaluation scene), in the mapping's order."""
+        names = tuple(T_base_objects)
+        return cls(
+            names,
+            np.stack([np.asarray(T_base_objects[n], dtype=np.float64) for n in names]),
+            np.asarray(quat_xyzw, dtype=np.float64),
+        )
+
+
+def calibrate_scene(
     backend: Backend,
     executor: Executor,
-    episode: ExpertEpisode,
+    targets: PlacementTargets,
     config: Config,
     on_step: StepFn | None = None,
 ) -> CalibrationResult:
-    """Guide the placement of every object of ``episode``; returns the placements."""
+    """Guide the placement of every object of ``targets``; returns the placements."""
     say = on_step or (lambda _msg: None)
     driver = backend.driver
-    quat = episode.init_T_base_tcp[3:]
+    quat = targets.quat_xyzw
     above_z = config.expert.retract_z_m
     point_z = config.lab.pointing_height_m
     placements = []
-    for name, T_sim in zip(episode.object_names, episode.init_object_poses, strict=True):
+    for name, T_sim in zip(targets.object_names, targets.T_base_objects, strict=True):
         x, y = T_sim[0], T_sim[1]
         above = np.concatenate([[x, y, above_z], quat])
         point = np.concatenate([[x, y, point_z], quat])
-        say(f"{name}: moving above its simulated position ({x:.3f}, {y:.3f}) m")
+        say(f"{name}: moving above its target position ({x:.3f}, {y:.3f}) m")
         move_tcp_through(driver, executor, above[None], False, f"calibration above {name}")
         say(f"{name}: descending to pointing height {point_z:.3f} m")
         move_tcp_through(driver, executor, point[None], False, f"calibration pointing at {name}")
@@ -98,3 +128,16 @@ def calibrate_episode(
         say(f"{name}: retracting")
         move_tcp_through(driver, executor, above[None], False, f"calibration retract from {name}")
     return CalibrationResult(tuple(placements))
+
+
+def calibrate_episode(
+    backend: Backend,
+    executor: Executor,
+    episode: ExpertEpisode,
+    config: Config,
+    on_step: StepFn | None = None,
+) -> CalibrationResult:
+    """Guide the placement of every object of ``episode`` where its simulation had it."""
+    return calibrate_scene(
+        backend, executor, PlacementTargets.from_episode(episode), config, on_step
+    )

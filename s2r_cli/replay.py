@@ -12,23 +12,26 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
-from s2r_cli.backends.base import RobotDriver
-from s2r_cli.backends.factory import Backend, BackendOptions, open_backend
-from s2r_cli.calibrate import CalibrationResult, calibrate_episode
+from s2r_cli.backends.factory import BackendOptions, open_backend
 from s2r_cli.config import Config
 from s2r_cli.episodes import ExpertEpisode
 from s2r_cli.errors import InputError, S2RError
-from s2r_cli.executor import ActionPlan, Executor, Plan
+from s2r_cli.executor import Executor, Plan
 from s2r_cli.expert_set import ExpertSet, load_expert_set
 from s2r_cli.kinematics import FR3Kinematics
-from s2r_cli.motion import move_to_joints
 from s2r_cli.open_loop import plan_open_loop
 from s2r_cli.recording.writer import EpisodeRecorder
+from s2r_cli.rollout import EpisodeRunner, EventFn, episode_metadata, mark_aborted
 from s2r_cli.session import Session
 
-EventFn = Callable[[str], None]
+__all__ = [
+    "EpisodeResult",
+    "EpisodeRunner",
+    "ReplaySummary",
+    "parse_episode_spec",
+    "replay_session",
+]
 
 
 @dataclass(frozen=True)
@@ -73,79 +76,6 @@ def parse_episode_spec(spec: str | None, available: list[int]) -> list[int]:
             f"--episodes {spec!r}: ids {missing} not in the expert set (it holds {len(available)} episodes, ids {lo}..{hi})"
         )
     return sorted(set(ids))
-
-
-class EpisodeRunner:
-    """Runs episodes on one open backend: shared by ``replay`` and ``calibrate``."""
-
-    def __init__(self, backend: Backend, config: Config, on_event: EventFn | None = None) -> None:
-        self.backend = backend
-        self.config = config
-        self.kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
-        self.executor = Executor(self.kin, config.executor, config.safety)
-        self.say = on_event or (lambda _m: None)
-
-    def plan(self, ep: ExpertEpisode) -> Plan:
-        return plan_open_loop(self.executor, ep.init_T_base_tcp, ep.init_q_rad, ep.chunks)
-
-    def prepare(self, ep: ExpertEpisode, calibrate: bool) -> CalibrationResult | None:
-        """Open the gripper, place the objects (guided, or directly with ``calibrate=False``),
-        and bring the arm to the expert's initial joints."""
-        driver = self.backend.driver
-        driver.set_gripper(False)
-        result: CalibrationResult | None = None
-        if calibrate:
-            result = calibrate_episode(self.backend, self.executor, ep, self.config, self.say)
-        else:
-            for name, T in zip(ep.object_names, ep.init_object_poses, strict=True):
-                self.backend.world.place_object(name, T)
-        self.say("moving to the expert's initial configuration")
-        move_to_joints(driver, self.kin, ep.init_q_rad)
-        return result
-
-    def execute(self, ep: ExpertEpisode, plan: Plan, recorder: EpisodeRecorder) -> float:
-        """The open-loop replay itself; returns the seconds spent in motion."""
-        driver, camera, world = self.backend.driver, self.backend.camera, self.backend.world
-        k = ep.chunks.shape[1]
-        flat = ep.chunks.reshape(-1, 8)
-
-        def on_action(action: ActionPlan) -> None:
-            t = driver.now_s()
-            if action.index % k == 0:
-                recorder.record_chunk(t, flat[action.index : action.index + k])
-            recorder.record_target(t, action.T_base_target, 1.0 if action.gripper_closed else 0.0)
-            recorder.record_image(t, camera.frame())
-            poses = world.object_poses()
-            if poses is not None:
-                recorder.record_objects(t, poses)
-
-        t0 = driver.now_s()
-        self.executor.run(driver, plan, recorder, on_action)
-        t1 = driver.now_s()
-        recorder.on_state(driver.state())
-        recorder.record_image(t1, camera.frame())
-        poses = world.object_poses()
-        if poses is not None:
-            recorder.record_objects(t1, poses)
-        return t1 - t0
-
-
-def episode_metadata(
-    ep: ExpertEpisode, experts: ExpertSet, backend: str, config: Config, extra: dict[str, Any]
-) -> dict[str, Any]:
-    return {
-        "episode_id": ep.episode_id,
-        "task": ep.task,
-        "instruction": ep.instruction,
-        "experts": str(experts.root.resolve()),
-        "expert_seed": ep.seed,
-        "backend": backend,
-        "executor": config.executor.kind,
-        "config": config.model_dump(mode="json"),
-        "init_T_base_tcp": ep.init_T_base_tcp.tolist(),
-        "init_q_rad": ep.init_q_rad.tolist(),
-        **extra,
-    }
 
 
 def replay_session(
@@ -221,19 +151,23 @@ def _replay_one(
 ) -> EpisodeResult:
     t_unix, t_wall = time.time(), time.perf_counter()
     driver, world = runner.backend.driver, runner.backend.world
-    calib: CalibrationResult | None = None
     try:
-        calib = runner.prepare(ep, calibrate)
+        scene = runner.prepare(ep, calibrate)
         initial = world.object_poses() or {
             n: T for n, T in zip(ep.object_names, ep.init_object_poses, strict=True)
         }
         bag = session.prepare_bag(ep.episode_id)
         meta = episode_metadata(
-            ep,
-            experts,
-            backend_name,
-            runner.config,
-            {"calibration": None if calib is None else calib.to_json()},
+            episode_id=ep.episode_id,
+            task=ep.task,
+            instruction=ep.instruction,
+            experts=experts.root,
+            expert_seed=ep.seed,
+            backend=backend_name,
+            config=runner.config,
+            init_T_base_tcp=ep.init_T_base_tcp,
+            init_q_rad=ep.init_q_rad,
+            calibration=scene.calibration,
         )
         recorder = EpisodeRecorder(
             bag, meta, t_start_s=driver.now_s(), object_names=world.object_names
@@ -242,13 +176,24 @@ def _replay_one(
             motion_s = runner.execute(ep, plan, recorder)
             success, reason = world.label_success(ep.task, initial)
     except KeyboardInterrupt:
-        _abort(session, ep, driver, "interrupted (Ctrl-C)", t_unix, t_wall)
+        mark_aborted(
+            session,
+            ep.episode_id,
+            ep.task,
+            ep.instruction,
+            driver,
+            "interrupted (Ctrl-C)",
+            t_unix,
+            t_wall,
+        )
         raise
     except S2RError as exc:
-        _abort(session, ep, driver, str(exc), t_unix, t_wall)
+        mark_aborted(
+            session, ep.episode_id, ep.task, ep.instruction, driver, str(exc), t_unix, t_wall
+        )
         raise
     status = "success" if success else "failure"
-    err = None if calib is None else calib.max_error_m
+    err = scene.placement_error_m
     duration = time.perf_counter() - t_wall
     session.mark(
         ep.episode_id,
@@ -260,24 +205,8 @@ def _replay_one(
         reason=reason,
         duration_s=duration,
         motion_s=motion_s,
-        calibration=None if calib is None else calib.to_json(),
+        calibration=None if scene.calibration is None else scene.calibration.to_json(),
         placement_error_m=err,
     )
     runner.say(f"episode {ep.episode_id}: {status} ({reason})")
     return EpisodeResult(ep.episode_id, ep.task, status, reason, duration, motion_s, err)
-
-
-def _abort(
-    session: Session,
-    ep: ExpertEpisode,
-    driver: RobotDriver,
-    reason: str,
-    t_unix: float,
-    t_wall: float,
-) -> None:
-    """Stop the arm and mark the episode aborted (it is redone on the next run)."""
-    driver.stop()
-    session.mark(
-        ep.episode_id, "aborted", task=ep.task, instruction=ep.instruction, bag=None, reason=reason,
-        t_start_unix=t_unix, duration_s=time.perf_counter() - t_wall,
-    )  # fmt: skip

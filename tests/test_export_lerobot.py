@@ -650,13 +650,6 @@ def test_generated_expert_set_exports_and_matches(generated_experts: Path, tmp_p
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    raises=BagError,
-    reason="s2r replay records no /tcp_pose at or before the first action start (the sampler "
-    "starts with the motion); fix: recorder.on_state(driver.state()) before executor.run in "
-    "s2r_cli/replay.py, then drop this marker",
-)
 def test_sim_replay_session_exports_and_matches(generated_experts: Path, tmp_path: Path) -> None:
     from s2r_cli.config import load_config
     from s2r_cli.replay import replay_session

@@ -46,10 +46,9 @@ def calibrate(
     bk = open_backend(backend, cfg, BackendOptions(robot_ip, camera))
     try:
         runner = EpisodeRunner(bk, cfg, lambda m: console.print(f"  {m}"))
-        result = runner.prepare(ep, calibrate=True)
+        result = runner.prepare(ep, calibrate=True).placements
     finally:
         bk.close()
-    assert result is not None
     table = Table(title="placements", title_justify="left")
     for col in ("object", "simulated x, y", "placed x, y", "error"):
         table.add_column(col, justify="right" if col != "object" else "left")

@@ -1,0 +1,183 @@
+"""``s2r evaluate``."""
+
+from __future__ import annotations
+
+import statistics
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from s2r_cli.backends.factory import BackendOptions
+from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console, progress
+from s2r_cli.evaluate import EvaluationSummary, TaskSummary, TrialResult, evaluate_policy
+
+
+def evaluate(
+    policy: Annotated[
+        str,
+        typer.Option(
+            "--policy",
+            "-p",
+            help="expert | scripted | lerobot:DIR | ws://HOST:PORT",
+            show_default=False,
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option("--out", "-o", help="Session folder (runs/eval_NAME).", show_default=False),
+    ],
+    backend: Annotated[str, typer.Option("--backend", "-b", help="sim | lab | fr3")] = "lab",
+    tasks: Annotated[
+        str, typer.Option(help="'all' or comma-separated task names, e.g. push_left_red.")
+    ] = "all",
+    trials: Annotated[int, typer.Option("--trials", "-n", help="Trials per task.")] = 5,
+    seed: Annotated[
+        int, typer.Option(help="Scene seed: trial j of a task always gets the same scene.")
+    ] = 0,
+    experts: Annotated[
+        Path | None,
+        typer.Option(
+            "--experts",
+            "-e",
+            help="Expert set: run its episodes' scenes instead of sampled ones "
+            "(required by --policy expert).",
+            show_default=False,
+        ),
+    ] = None,
+    stop_on_success: Annotated[
+        bool | None,
+        typer.Option(
+            "--stop-on-success/--all-chunks",
+            help="End a trial once the world reports success, or run all m chunks "
+            "(default: stop, except for --policy expert).",
+            show_default=False,
+        ),
+    ] = None,
+    guide: Annotated[
+        bool | None,
+        typer.Option(
+            "--guide/--no-guide",
+            help="Place the cubes with the pointer guide (default: on fr3 only).",
+            show_default=False,
+        ),
+    ] = None,
+    device: Annotated[
+        str | None,
+        typer.Option(help="torch device of a lerobot: policy (cpu, cuda).", show_default=False),
+    ] = None,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            "--resume", help="Accepted for symmetry: a rerun always resumes the session in --out."
+        ),
+    ] = False,
+    robot_ip: Annotated[str | None, typer.Option(help="FR3 FCI address (fr3 backend).")] = None,
+    camera: Annotated[
+        str | None, typer.Option(help="OpenCV camera index or path (fr3 backend).")
+    ] = None,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
+) -> None:
+    """Evaluate a chunk policy closed-loop on a robot backend, recorded like a replay.
+
+    Per trial: place the target cube at a random feasible position (sim/lab: automatic; fr3:
+    with the pointer guide), go to the ready pose, then observe -> policy chunk -> execute it
+    from the measured pose through the shared executor and safety envelope, for up to m chunks
+    or until success. A NaN chunk, a policy error or a target outside the envelope stops the
+    trial before anything moves and records it as a failure with the reason. Writes one bag per
+    trial, session.json (kind evaluate) and evaluation.json (success rates, Wilson 95 % CI);
+    rerunning the same command resumes.
+
+    Examples:
+
+      s2r evaluate --policy scripted --backend lab --trials 2 --out runs/eval_scripted
+
+      s2r evaluate --policy lerobot:outputs/act/pretrained_model --backend sim --out runs/eval_act
+
+      s2r serve-policy --policy lerobot:CKPT --port 8000   # in another shell, or on a GPU machine
+
+      s2r evaluate --policy ws://127.0.0.1:8000 --backend lab --out runs/eval_ws
+
+      s2r evaluate --policy expert --experts experts --backend sim --out runs/eval_expert
+    """
+    del resume
+    cfg = build_config(config, set_)
+    with progress() as bar:
+        job = bar.add_task("evaluate", total=None, status="")
+        counts = {"success": 0, "failure": 0}
+
+        def on_start(total: int, done: int) -> None:
+            bar.update(
+                job, total=total, completed=done, status=f"{done} already done" if done else ""
+            )
+
+        def on_trial(r: TrialResult) -> None:
+            counts[r.status] = counts.get(r.status, 0) + 1
+            bar.update(
+                job,
+                advance=1,
+                status=f"[green]{counts['success']} ok[/] [red]{counts['failure']} failed[/] · "
+                f"trial {r.episode_id} {r.task} {r.status}",
+            )
+
+        def on_event(msg: str) -> None:
+            bar.console.print(f"  [dim]{msg}[/]", highlight=False)
+
+        summary = evaluate_policy(
+            policy, backend, cfg, tasks, trials, out, seed, BackendOptions(robot_ip, camera),
+            experts, on_event, on_trial, on_start,
+            stop_on_success=stop_on_success, guide=guide, device=device,
+        )  # fmt: skip
+    console.print(_summary_table(summary))
+    console.print(
+        f"session: [bold]{summary.session}[/] · report: {summary.report} ({summary.wall_s:.1f} s)",
+        highlight=False,
+    )
+
+
+def _rate(s: TaskSummary) -> tuple[str, str]:
+    if s.rate is None or s.ci_low is None or s.ci_high is None:
+        return "-", "-"
+    return f"{100 * s.rate:.0f}%", f"{100 * s.ci_low:.0f}–{100 * s.ci_high:.0f}%"
+
+
+def _summary_table(summary: EvaluationSummary) -> Table:
+    table = Table(
+        title=f"evaluate {summary.policy} on {summary.backend} (seed {summary.seed}; "
+        "95 % CI: Wilson; chunks, motion: mean per trial; infer: median round trip)",
+        title_justify="left",
+    )
+    table.add_column("task", justify="left", no_wrap=True)
+    for col in ("ok/n", "rate", "95% CI", "chunks", "motion", "infer"):
+        table.add_column(col, justify="right", no_wrap=True)
+    for s in (*summary.per_task, summary.overall):
+        rows = [r for r in summary.trials if s.task in ("all", r.task)]
+        chunks = [r.chunks for r in rows if r.stop != "unknown"]
+        motion = [r.motion_s for r in rows if r.motion_s is not None]
+        infer = [r.infer_ms_median for r in rows if r.infer_ms_median is not None]
+        rate, ci = _rate(s)
+        style = "bold" if s.task == "all" else ""
+        table.add_row(
+            f"[{style}]{s.task}[/]" if style else s.task,
+            f"{s.successes}/{s.trials}",
+            rate,
+            ci,
+            f"{statistics.mean(chunks):.1f}" if chunks else "-",
+            f"{statistics.mean(motion):.1f} s" if motion else "-",
+            f"{statistics.median(infer):.1f} ms" if infer else "-",
+        )
+    failures = [r for r in summary.results if r.status != "success"]
+    notes = [
+        f"{len(summary.results)} trials run now, {len(summary.skipped)} skipped (already done)"
+    ]
+    if summary.pending:
+        notes.append(f"{len(summary.pending)} still pending (rerun to resume)")
+    for r in failures[:5]:
+        notes.append(f"trial {r.episode_id} ({r.task}): {r.reason}")
+    if len(failures) > 5:
+        notes.append(f"... {len(failures) - 5} more failures in the report")
+    table.caption = "\n".join(notes)
+    table.caption_justify = "left"
+    return table

@@ -1,0 +1,251 @@
+"""One recorded episode on one open backend: what ``replay`` and ``evaluate`` share.
+
+Both commands must leave the same trace (docs/FORMATS.md, "Session"), so that ``export-lerobot``
+and ``gap-report`` read an evaluation session like a replay session. What they share lives here,
+once:
+
+* :class:`EpisodeRunner` — backend + kinematics + executor, and the scene set-up before an
+  episode (lift clear of the table, open the gripper, place the objects directly or with the
+  pointer guide, go to the start configuration);
+* :func:`episode_metadata` — the ``/s2r/episode`` metadata (the same keys for both);
+* :func:`record_action_start` / :func:`record_snapshot` — what every executed action, every
+  observation and the episode end leave in the bag;
+* :func:`mark_aborted` — stop the arm and mark an interrupted episode for a rerun.
+
+The open-loop replay itself (one plan for the whole episode) is :meth:`EpisodeRunner.execute`;
+the closed loop (one plan per chunk, from the measured pose) is :mod:`s2r_cli.evaluate`.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from s2r_cli.backends.base import RobotDriver, RobotState
+from s2r_cli.backends.factory import Backend
+from s2r_cli.calibrate import CalibrationResult, ObjectPlacement, PlacementTargets, calibrate_scene
+from s2r_cli.config import Config
+from s2r_cli.episodes import ExpertEpisode
+from s2r_cli.executor import ActionPlan, Executor, Plan
+from s2r_cli.kinematics import FR3Kinematics
+from s2r_cli.motion import move_tcp_through, move_to_joints
+from s2r_cli.open_loop import plan_open_loop
+from s2r_cli.recording.writer import EpisodeRecorder
+from s2r_cli.session import Session
+
+F64 = NDArray[np.float64]
+EventFn = Callable[[str], None]
+
+
+@dataclass(frozen=True)
+class SceneSetup:
+    """How the objects of an episode were placed.
+
+    ``placements``: every object, requested and (where measured) true pose; ``guided``: with the
+    pointer guide (then :attr:`calibration` is the guide's result), or placed directly by the
+    world (sim: exactly; lab: with the operator's placement error)."""
+
+    placements: CalibrationResult
+    guided: bool
+
+    @property
+    def calibration(self) -> CalibrationResult | None:
+        return self.placements if self.guided else None
+
+    @property
+    def placement_error_m(self) -> float | None:
+        """Largest horizontal placement error over the objects (``None``: not measured, human)."""
+        return self.placements.max_error_m
+
+
+class EpisodeRunner:
+    """Runs episodes on one open backend: shared by ``replay``, ``calibrate`` and ``evaluate``."""
+
+    def __init__(self, backend: Backend, config: Config, on_event: EventFn | None = None) -> None:
+        self.backend = backend
+        self.config = config
+        self.kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
+        self.executor = Executor(self.kin, config.executor, config.safety)
+        self.say = on_event or (lambda _m: None)
+
+    # --- scene set-up -------------------------------------------------------------------------
+
+    def lift_clear(self) -> None:
+        """If the TCP is below the expert's approach height (an episode stopped at the cube, e.g.
+        an evaluation that succeeded mid-push), move it straight up to the retract height first,
+        through the executor (checked), so that the joint-space move to the next start
+        configuration does not sweep through the objects."""
+        state = self.backend.driver.state()
+        if state.T_base_tcp[2] >= self.config.expert.approach_z_m:
+            return
+        up = state.T_base_tcp.copy()
+        up[2] = self.config.expert.retract_z_m
+        self.say(f"lifting the TCP from z={state.T_base_tcp[2]:.3f} m to {up[2]:.3f} m")
+        move_tcp_through(self.backend.driver, self.executor, up[None], False, "lift clear")
+
+    def set_scene(
+        self,
+        object_poses: Mapping[str, ArrayLike],
+        q_start_rad: ArrayLike,
+        guide: bool,
+        pointer_quat_xyzw: ArrayLike,
+        start_label: str = "the start configuration",
+    ) -> SceneSetup:
+        """Lift clear, open the gripper, place the objects (with the pointer guide, or directly
+        with ``guide=False``), then bring the arm to ``q_start_rad``."""
+        driver, world = self.backend.driver, self.backend.world
+        self.lift_clear()
+        driver.set_gripper(False)
+        poses = {n: np.asarray(T, dtype=np.float64) for n, T in object_poses.items()}
+        if guide:
+            targets = PlacementTargets.from_poses(poses, np.asarray(pointer_quat_xyzw))
+            result = calibrate_scene(self.backend, self.executor, targets, self.config, self.say)
+        else:
+            placed = []
+            for name, T in poses.items():
+                true = world.place_object(name, T)
+                placed.append(
+                    ObjectPlacement(
+                        name, T.copy(), None if true is None else np.asarray(true, np.float64)
+                    )
+                )
+            result = CalibrationResult(tuple(placed))
+        self.say(f"moving to {start_label}")
+        move_to_joints(driver, self.kin, np.asarray(q_start_rad, dtype=np.float64))
+        return SceneSetup(result, guide)
+
+    def prepare(self, ep: ExpertEpisode, calibrate: bool) -> SceneSetup:
+        """The scene of expert episode ``ep`` (objects where its simulation had them, pointed at
+        with its initial TCP orientation), the arm at its initial joints."""
+        return self.set_scene(
+            dict(zip(ep.object_names, ep.init_object_poses, strict=True)),
+            ep.init_q_rad,
+            calibrate,
+            ep.init_T_base_tcp[3:],
+            "the expert's initial configuration",
+        )
+
+    # --- open-loop replay ---------------------------------------------------------------------
+
+    def plan(self, ep: ExpertEpisode) -> Plan:
+        return plan_open_loop(self.executor, ep.init_T_base_tcp, ep.init_q_rad, ep.chunks)
+
+    def execute(self, ep: ExpertEpisode, plan: Plan, recorder: EpisodeRecorder) -> float:
+        """The open-loop replay of ``plan`` (planned from ``ep``); returns the seconds in motion."""
+        driver = self.backend.driver
+        k = ep.chunks.shape[1]
+        flat = ep.chunks.reshape(-1, 8)
+
+        def on_action(action: ActionPlan) -> None:
+            i = action.index
+            record_action_start(
+                recorder, self.backend, action, flat[i : i + k] if i % k == 0 else None
+            )
+
+        t0 = driver.now_s()
+        # the state before the first action (the driver samples only while it moves): every
+        # action start then has a measured state at or before it, as export-lerobot requires
+        recorder.on_state(driver.state())
+        self.executor.run(driver, plan, recorder, on_action)
+        t1 = driver.now_s()
+        record_snapshot(recorder, self.backend)
+        return t1 - t0
+
+
+# --- the bag ----------------------------------------------------------------------------------
+
+
+def episode_metadata(
+    *,
+    episode_id: int,
+    task: str,
+    instruction: str,
+    experts: Path | None,
+    expert_seed: int | None,
+    backend: str,
+    config: Config,
+    init_T_base_tcp: ArrayLike,
+    init_q_rad: ArrayLike,
+    calibration: CalibrationResult | None,
+    extra: Mapping[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The ``/s2r/episode`` metadata of a replay or evaluation episode (same keys for both;
+    ``experts``/``expert_seed`` are ``None`` for an episode not taken from an expert set).
+    ``extra`` adds command-specific keys (``evaluate``: the policy, trial, seed)."""
+    return {
+        "episode_id": int(episode_id),
+        "task": task,
+        "instruction": instruction,
+        "experts": None if experts is None else str(Path(experts).resolve()),
+        "expert_seed": expert_seed,
+        "backend": backend,
+        "executor": config.executor.kind,
+        "config": config.model_dump(mode="json"),
+        "init_T_base_tcp": np.asarray(init_T_base_tcp, dtype=np.float64).tolist(),
+        "init_q_rad": np.asarray(init_q_rad, dtype=np.float64).tolist(),
+        "calibration": None if calibration is None else calibration.to_json(),
+        **dict(extra or {}),
+    }
+
+
+def record_action_start(
+    recorder: EpisodeRecorder,
+    backend: Backend,
+    action: ActionPlan,
+    chunk: ArrayLike | None = None,
+) -> None:
+    """The executor's ``on_action_start`` hook: at the action's start, the chunk if one is sent
+    now (``/action_chunk``), the target and gripper command, a camera frame, the object poses
+    (where the world knows them), all on one stamp."""
+    t = backend.driver.now_s()
+    if chunk is not None:
+        recorder.record_chunk(t, chunk)
+    recorder.record_target(t, action.T_base_target, 1.0 if action.gripper_closed else 0.0)
+    recorder.record_image(t, backend.camera.frame())
+    poses = backend.world.object_poses()
+    if poses is not None:
+        recorder.record_objects(t, poses)
+
+
+def record_snapshot(
+    recorder: EpisodeRecorder,
+    backend: Backend,
+    state: RobotState | None = None,
+    image: NDArray[np.uint8] | None = None,
+    object_poses: Mapping[str, F64] | None = None,
+) -> float:
+    """The measured state, a camera frame and the object poses now (the episode end, or what a
+    closed-loop policy is shown: pass the ``state`` / ``image`` / ``object_poses`` it was given).
+    Returns the stamp of the frame."""
+    driver = backend.driver
+    recorder.on_state(driver.state() if state is None else state)
+    t = driver.now_s()
+    recorder.record_image(t, backend.camera.frame() if image is None else image)
+    poses = backend.world.object_poses() if object_poses is None else object_poses
+    if poses is not None:
+        recorder.record_objects(t, poses)
+    return t
+
+
+def mark_aborted(
+    session: Session,
+    episode_id: int,
+    task: str,
+    instruction: str,
+    driver: RobotDriver,
+    reason: str,
+    t_unix: float,
+    t_wall: float,
+) -> None:
+    """Stop the arm and mark the episode aborted (it is redone on the next run)."""
+    driver.stop()
+    session.mark(
+        episode_id, "aborted", task=task, instruction=instruction, bag=None, reason=reason,
+        t_start_unix=t_unix, duration_s=time.perf_counter() - t_wall,
+    )  # fmt: skip

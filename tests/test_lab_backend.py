@@ -4,6 +4,7 @@ waits are bounded polls."""
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import os
 import signal
@@ -267,6 +268,76 @@ def test_move_joints_arrives_and_samples_at_100hz(lab: LabBackend) -> None:
     assert np.abs(_settle(d).q_rad - q0).max() < 2e-3
 
 
+def _line_deviation(P: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    s = np.clip((P - a) @ ab / (ab @ ab), 0, 1)
+    return float(np.linalg.norm(P - (a + s[:, None] * ab), axis=1).max())
+
+
+class HookLog:
+    """on_waypoint calls, each with the number of state samples seen so far."""
+
+    def __init__(self, rec: Recorder) -> None:
+        self.rec = rec
+        self.calls: list[tuple[int, int]] = []
+
+    def __call__(self, j: int) -> None:
+        self.calls.append((j, len(self.rec.states)))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["joint", "cartesian"])
+def test_dense_path_is_one_continuous_motion_with_waypoint_hooks(
+    lab: LabBackend, kind: str
+) -> None:
+    from s2r_cli.geometry.pose import interpolate_path
+    from s2r_cli.kinematics import FR3Kinematics
+
+    d = lab.driver
+    kin = FR3Kinematics(lab.config.robot.tcp_offset_m, lab.config.robot.tcp_yaw_rad)
+    s0 = _settle(d)
+    start = s0.T_base_tcp
+    goal = start + np.array([0.08, 0.06, -0.1, 0, 0, 0, 0])
+    cart = interpolate_path(np.vstack([start, goal]), 0.01)[1:]
+    rec = Recorder()
+    hooks = HookLog(rec)
+    if kind == "joint":
+        q_path = kin.ik_path(cart, s0.q_rad)
+        d.move_joints(q_path, rec, hooks)
+        n = len(q_path)
+    else:
+        d.move_cartesian(cart, rec, hooks)
+        n = len(cart)
+    assert [j for j, _ in hooks.calls] == list(range(n))
+    assert hooks.calls[0][1] == 0  # waypoint 0's hook runs before the arm moves
+    fired_at = np.array([k for _, k in hooks.calls])
+    assert fired_at[n // 2] < 0.8 * len(rec.states)  # hooks follow the motion, not all at the end
+    P = np.array([x.T_base_tcp[:3] for x in rec.states])
+    assert _line_deviation(P, start[:3], goal[:3]) < 0.005
+    # continuous: the TCP never comes to rest between the first and the last centimetre
+    speed = np.linalg.norm(np.diff(P, axis=0), axis=1) / np.diff([x.t_s for x in rec.states])
+    along = (P[1:] - start[:3]) @ (goal[:3] - start[:3]) / np.linalg.norm(goal[:3] - start[:3]) ** 2
+    inner = (along > 0.15) & (along < 0.85)
+    assert inner.any() and float(speed[inner].min()) > 0.01
+    end = _settle(d).T_base_tcp
+    assert np.linalg.norm(end[:3] - goal[:3]) < 1e-3
+    d.move_joints(s0.q_rad[None])
+
+
+@pytest.mark.slow
+def test_unblended_waypoints_still_arrive(lab: LabBackend) -> None:
+    d = lab.driver
+    s0 = _settle(d)
+    plain = d.config
+    d.config = dataclasses.replace(plain, blend=False)
+    try:
+        d.move_joints(s0.q_rad + np.linspace(0, 1, 4)[1:, None] * np.array([0.1, 0, 0, 0, 0, 0, 0]))
+    finally:
+        d.config = plain
+    assert abs(_settle(d).q_rad[0] - (s0.q_rad[0] + 0.1)) < 2e-3
+    d.move_joints(s0.q_rad[None])
+
+
 @pytest.mark.slow
 def test_move_cartesian_end_error_below_1mm(lab: LabBackend) -> None:
     d = lab.driver
@@ -328,8 +399,14 @@ def test_render_frame_of_configured_size(lab: LabBackend) -> None:
     assert img.mean() > 20 and img.std() > 10  # not black, not flat
     r, g, b = (img[..., i].astype(int) for i in range(3))
     assert int(((r > 120) & (g < 70) & (b < 70)).sum()) > 20  # the red cube is visible
-    fut = lab.camera.frame_async()
-    assert fut.result(timeout=60).shape == (CAM_H, CAM_W, 3)
+    # capture freezes the scene now; the image comes later and shows that instant
+    render = lab.camera.capture()
+    lab.world.teleport("red", np.array([0.45, 0.25, CUBE_Z, 0, 0, 0, 1.0]))
+    later = render()
+    assert later.shape == (CAM_H, CAM_W, 3)
+    assert np.abs(later.astype(int) - img.astype(int)).mean() < 1.0  # still the old scene
+    moved = lab.camera.frame_async().result(timeout=60)
+    assert np.abs(moved.astype(int) - img.astype(int)).mean() > 0.1  # the cube moved
 
 
 @pytest.mark.slow

@@ -12,6 +12,7 @@ import contextlib
 import os
 import threading
 import time
+from collections.abc import Callable
 from typing import Any, TextIO
 
 import numpy as np
@@ -114,14 +115,23 @@ class OpenCVCamera:
                 self._latest = np.asarray(bgr, dtype=np.uint8)
                 self._cond.notify_all()
 
-    def frame(self) -> NDArray[np.uint8]:
+    def _latest_bgr(self) -> NDArray[np.uint8]:
         with self._cond:
-            if not self._running:
+            if not self._running or self._latest is None:
                 raise BackendError(f"camera {self.device!r}: stopped delivering frames")
-            bgr = self._latest
-        assert bgr is not None
+            return self._latest
+
+    def _convert(self, bgr: NDArray[np.uint8]) -> NDArray[np.uint8]:
         rgb = np.asarray(self._cv2.cvtColor(bgr, self._cv2.COLOR_BGR2RGB), dtype=np.uint8)
         return fit_frame(rgb, self.width, self.height)
+
+    def frame(self) -> NDArray[np.uint8]:
+        return self._convert(self._latest_bgr())
+
+    def capture(self) -> Callable[[], NDArray[np.uint8]]:
+        """The newest frame now; colour conversion and resizing happen when it is called."""
+        bgr = self._latest_bgr()  # the grab thread replaces, never mutates, this array
+        return lambda: self._convert(bgr)
 
     def close(self) -> None:
         self._running = False

@@ -32,14 +32,22 @@ import math
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from s2r_cli.backends.base import F64, RobotState, StateListener
+from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
+from s2r_cli.backends.waypoint_timing import (
+    WaypointProgress,
+    align_feature,
+    cartesian_features,
+    cartesian_twists,
+    joint_velocities,
+)
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError
-from s2r_cli.geometry.pose import check_pose, quat_angle
+from s2r_cli.geometry.pose import check_pose, quat_angle, quat_rotate
 from s2r_cli.kinematics import FR3Kinematics
 
 #: libfranka's TCP command ports (robot, gripper).
@@ -68,6 +76,13 @@ class FrankyDriverConfig:
     connect_timeout_s: float = 3.0
     enforce_realtime: bool = False
     recover_on_connect: bool = True
+    #: Fly through waypoints with the velocities of a time law along the path (see
+    #: ``waypoint_timing``): cruise at ``blend_speed_fraction`` and accelerate/brake within
+    #: ``blend_accel_fraction`` of franky's limits times the dynamics factor. ``False``: franky's
+    #: zero-velocity waypoints (the arm slows towards every waypoint).
+    blend: bool = True
+    blend_speed_fraction: float = 0.5
+    blend_accel_fraction: float = 0.5
 
     @classmethod
     def from_config(cls, cfg: Config, host: str, **overrides: object) -> FrankyDriverConfig:
@@ -85,6 +100,19 @@ class FrankyDriverConfig:
         }
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class FrankyLimits:
+    """franky's velocity/acceleration limits (joint rad/s, rad/s^2; translation m/s, m/s^2;
+    rotation rad/s, rad/s^2), read from the robot at connect."""
+
+    joint_v: F64
+    joint_a: F64
+    lin_v: float
+    lin_a: float
+    rot_v: float
+    rot_a: float
 
 
 def probe_tcp(host: str, port: int, timeout_s: float, what: str = "robot") -> None:
@@ -125,6 +153,7 @@ class FrankyDriver:
         self._stop_requested = threading.Event()
         self._closed = False
         self._kin = FR3Kinematics(config.tcp_offset_m, config.tcp_yaw_rad)
+        self._kin_hooks = FR3Kinematics(config.tcp_offset_m, config.tcp_yaw_rad)  # outside the lock
 
         import franky
 
@@ -152,6 +181,17 @@ class FrankyDriver:
             self._robot.relative_dynamics_factor = franky.RelativeDynamicsFactor(
                 config.dynamics_factor
             )
+            self._dynamics_factor = float(config.dynamics_factor)
+            r = self._robot
+            #: franky's own limits (what its planner scales by the dynamics factor)
+            self.limits = FrankyLimits(
+                joint_v=np.asarray(r.joint_velocity_limit.get(), dtype=np.float64),
+                joint_a=np.asarray(r.joint_acceleration_limit.get(), dtype=np.float64),
+                lin_v=float(r.translation_velocity_limit.get()),
+                lin_a=float(r.translation_acceleration_limit.get()),
+                rot_v=float(r.rotation_velocity_limit.get()),
+                rot_a=float(r.rotation_acceleration_limit.get()),
+            )
             s = self._robot.state
             F_T_tcp = franky.Affine(
                 [0.0, 0.0, config.tcp_offset_m],
@@ -177,6 +217,7 @@ class FrankyDriver:
         if not 0.0 < value <= 1.0:
             raise BackendError(f"dynamics_factor must be in (0, 1], got {value}")
         self._robot.relative_dynamics_factor = self._franky.RelativeDynamicsFactor(float(value))
+        self._dynamics_factor = float(value)
 
     # -- clock and state ------------------------------------------------------------------------
 
@@ -189,19 +230,25 @@ class FrankyDriver:
         """The configured end-effector frame -> hand TCP, as a pose 7-vector (for diagnostics)."""
         return np.array([*self._EE_T_tcp.translation, *self._EE_T_tcp.quaternion], dtype=np.float64)
 
-    def _sample(self) -> RobotState:
+    def _read(self) -> tuple[RobotState, F64]:
+        """One measured sample and the commanded joints ``q_d`` of the same robot state."""
         with self._read_lock:  # one state read and one FK (not thread-safe) at a time
             s = self._robot.state
             t = self.now_s()
             q = np.array(s.q, dtype=np.float64)
             pose = self._kin.fk(q)
-        return RobotState(
+            q_d = np.array(s.q_d, dtype=np.float64)
+        state = RobotState(
             t_s=t,
             q_rad=q,
             dq_rad_s=np.array(s.dq, dtype=np.float64),
             T_base_tcp=pose,
             gripper_width_m=self._width_m,
         )
+        return state, q_d
+
+    def _sample(self) -> RobotState:
+        return self._read()[0]
 
     def state(self) -> RobotState:
         self._check_open()
@@ -210,46 +257,130 @@ class FrankyDriver:
         except self._errors as exc:
             raise BackendError(f"robot at {self.host}: cannot read state: {exc}") from None
 
+    def _commanded_q(self) -> F64:
+        try:
+            return self._read()[1]
+        except self._errors as exc:
+            raise BackendError(f"robot at {self.host}: cannot read state: {exc}") from None
+
     # -- motions --------------------------------------------------------------------------------
 
-    def move_joints(self, q_path_rad: F64, listener: StateListener | None = None) -> None:
+    def move_joints(
+        self,
+        q_path_rad: F64,
+        listener: StateListener | None = None,
+        on_waypoint: WaypointHook | None = None,
+    ) -> None:
+        self._check_open()
         path = np.asarray(q_path_rad, dtype=np.float64)
         if path.ndim != 2 or path.shape[1] != 7 or len(path) == 0 or not np.all(np.isfinite(path)):
             raise BackendError(
                 f"move_joints: expected a finite (N, 7) joint path, got shape {path.shape}"
             )
-        f = self._franky
+        f, c = self._franky, self.config
+        Q = np.vstack([self._commanded_q()[None], path])
+        if c.blend:
+            V = joint_velocities(
+                Q, self.limits.joint_v, self.limits.joint_a, self._dynamics_factor,
+                c.blend_speed_fraction, c.blend_accel_fraction,
+            )  # fmt: skip
+        else:
+            V = np.zeros_like(path)
         motion = f.JointWaypointMotion(
-            [f.JointWaypoint(f.JointState(q), f.ReferenceType.Absolute) for q in path]
+            [
+                f.JointWaypoint(f.JointState(q, v), f.ReferenceType.Absolute)
+                for q, v in zip(path, V, strict=True)
+            ]
         )
-        self._run(motion, listener, f"joint path of {len(path)} waypoints")
+        progress = WaypointProgress(Q)
+        self._run(
+            motion, listener, f"joint path of {len(path)} waypoints", on_waypoint, len(path),
+            lambda q_d: progress.update(q_d),
+        )  # fmt: skip
 
-    def move_cartesian(self, T_base_tcp_path: F64, listener: StateListener | None = None) -> None:
+    def move_cartesian(
+        self,
+        T_base_tcp_path: F64,
+        listener: StateListener | None = None,
+        on_waypoint: WaypointHook | None = None,
+    ) -> None:
+        self._check_open()
         poses = check_pose(T_base_tcp_path, "Cartesian path")
         if poses.ndim != 2 or len(poses) == 0:
             raise BackendError(
                 f"move_cartesian: expected an (N, 7) pose path, got shape {poses.shape}"
             )
-        f = self._franky
+        f, c, lim = self._franky, self.config, self.limits
+        P = np.vstack([self._kin.fk(self._commanded_q())[None], poses])
+        if c.blend:
+            tw = cartesian_twists(
+                P, lim.lin_v, lim.lin_a, lim.rot_v, lim.rot_a, self._dynamics_factor,
+                c.blend_speed_fraction, c.blend_accel_fraction,
+            )  # fmt: skip
+        else:
+            tw = np.zeros((len(poses), 6))
+        r_tcp_ee = np.asarray(self._tcp_T_EE.translation, dtype=np.float64)
         waypoints = []
-        for p in poses:
+        for p, v in zip(poses, tw, strict=True):
             T_base_ee = f.Affine(p[:3], p[3:]) * self._tcp_T_EE
-            waypoints.append(f.CartesianWaypoint(f.RobotPose(T_base_ee), f.ReferenceType.Absolute))
-        self._run(
-            f.CartesianWaypointMotion(waypoints),
-            listener,
-            f"Cartesian path of {len(poses)} waypoints",
-        )
+            # the EE frame point moves with v + w x r (r: TCP -> EE, in the base frame)
+            v_ee = v[:3] + np.cross(v[3:], quat_rotate(p[3:], r_tcp_ee))
+            target = f.CartesianState(f.RobotPose(T_base_ee), f.RobotVelocity(f.Twist(v_ee, v[3:])))
+            waypoints.append(f.CartesianWaypoint(target, f.ReferenceType.Absolute))
+        features = cartesian_features(P)
+        progress = WaypointProgress(features)
 
-    def _run(self, motion: object, listener: StateListener | None, what: str) -> None:
-        self._check_open()
+        def where(q_d: F64) -> int:
+            ref = features[min(progress.segment + 1, len(features) - 1), 3:]
+            return progress.update(align_feature(self._kin_hooks.fk(q_d), ref))
+
+        self._run(
+            f.CartesianWaypointMotion(waypoints), listener,
+            f"Cartesian path of {len(poses)} waypoints", on_waypoint, len(poses), where,
+        )  # fmt: skip
+
+    def _run(
+        self,
+        motion: object,
+        listener: StateListener | None,
+        what: str,
+        on_waypoint: WaypointHook | None,
+        n_waypoints: int,
+        segment_of: Callable[[F64], int],
+    ) -> None:
+        """Start ``motion`` asynchronously; sample into ``listener``; call ``on_waypoint(j)`` once
+        per waypoint, in order (``j = 0`` before the arm moves; ``j`` when the commanded
+        configuration enters the segment towards waypoint ``j``; any left at the end)."""
+        fired = -1
+
+        def fire_upto(j: int) -> None:
+            nonlocal fired
+            while on_waypoint is not None and fired < min(j, n_waypoints - 1):
+                fired += 1
+                on_waypoint(fired)
+
         with self._lock:
             self._stop_requested.clear()
+            fire_upto(0)
             try:
                 self._robot.move(motion, asynchronous=True)
-                self._follow(
-                    lambda timeout: bool(self._robot.join_motion(timeout=timeout)), listener
-                )
+                period = 1.0 / self.config.state_rate_hz
+                next_t = time.monotonic()
+                while True:
+                    state, q_d = self._read()
+                    if listener is not None:
+                        listener.on_state(state)
+                    if on_waypoint is not None:
+                        fire_upto(segment_of(q_d))
+                    next_t += period
+                    now = time.monotonic()
+                    if next_t < now - period:  # fell behind (slow listener): do not burst
+                        next_t = now
+                    if self._robot.join_motion(timeout=max(0.0, next_t - now)):
+                        break
+                if listener is not None:
+                    listener.on_state(self._sample())
+                fire_upto(n_waypoints - 1)
             except self._errors as exc:
                 self._recover()
                 if self._stop_requested.is_set():
@@ -257,13 +388,13 @@ class FrankyDriver:
                         f"robot at {self.host}: {what} stopped on request"
                     ) from None
                 raise MotionAborted(f"robot at {self.host}: {what} failed: {exc}") from None
-            except BaseException:  # Ctrl-C or a failing listener: do not leave the arm moving
+            except BaseException:  # Ctrl-C, a failing listener or hook: do not leave the arm moving
                 self._halt()
                 raise
             if self._stop_requested.is_set():
                 raise MotionAborted(f"robot at {self.host}: {what} stopped on request")
 
-    def _follow(self, wait: object, listener: StateListener | None) -> None:
+    def _follow(self, wait: Callable[[float], bool], listener: StateListener | None) -> None:
         """Sample into ``listener`` at the configured rate until ``wait(timeout)`` is True."""
         period = 1.0 / self.config.state_rate_hz
         next_t = time.monotonic()
@@ -272,9 +403,9 @@ class FrankyDriver:
                 listener.on_state(self._sample())
             next_t += period
             now = time.monotonic()
-            if next_t < now - period:  # fell behind (slow listener): do not burst
+            if next_t < now - period:
                 next_t = now
-            if wait(max(0.0, next_t - now)):  # type: ignore[operator]
+            if wait(max(0.0, next_t - now)):
                 break
         if listener is not None:
             listener.on_state(self._sample())

@@ -19,6 +19,7 @@ import threading
 import time
 import weakref
 import xml.etree.ElementTree as ET
+from collections.abc import Callable
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -186,9 +187,9 @@ class LabRenderer:
 class LabCamera:
     """:class:`~s2r_cli.backends.base.Camera` of the lab: the fixed MuJoCo camera, on demand.
 
-    :meth:`frame` blocks for one render. :meth:`frame_async` takes the scene state *now* (one
-    round trip to the server, ~1 ms) and renders it while the caller goes on (e.g. moves the
-    robot): the image shows the instant of the call, however late it is collected.
+    :meth:`frame` blocks for one render. :meth:`capture` takes the scene state *now* (one
+    round trip to the server, ~1 ms) and returns a function that renders it, so the robot can
+    keep moving meanwhile: the image shows the instant of the capture, however late it is drawn.
     """
 
     def __init__(self, server: LabServer, renderer: LabRenderer, name: str = "front") -> None:
@@ -207,12 +208,18 @@ class LabCamera:
         self.last_sim_time_s = t_sim
         return img
 
-    def frame_async(self) -> Future[NDArray[np.uint8]]:
-        """Snapshot the scene now; the future yields its image (frames render in call order)."""
+    def capture(self) -> Callable[[], NDArray[np.uint8]]:
+        """Snapshot the scene now (one server round trip); the returned function renders it
+        (blocking, callable from any thread; frames render one at a time)."""
         _, qpos = self._server.qpos()
+        return lambda: self._renderer.render(qpos)
+
+    def frame_async(self) -> Future[NDArray[np.uint8]]:
+        """:meth:`capture` now, rendered on a worker thread; the future yields the image."""
+        render = self.capture()
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="lab-render")
-        return self._pool.submit(self._renderer.render, qpos)
+        return self._pool.submit(render)
 
     def close(self) -> None:
         if self._pool is not None:

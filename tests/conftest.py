@@ -1,0 +1,27 @@
+"""Shared fixtures: small real expert sets, generated once per test session."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from s2r_cli.config import Config
+from s2r_cli.generate import generate_expert_set
+from s2r_cli.tasks import ALL_TASKS
+
+
+@pytest.fixture(scope="session")
+def expert_set(tmp_path_factory) -> Path:
+    """One expert per task (ids 0..3), no images."""
+    out = tmp_path_factory.mktemp("experts") / "experts"
+    generate_expert_set(out, Config(), ALL_TASKS, 1, seed=0)
+    return out
+
+
+@pytest.fixture(scope="session")
+def expert_set_two(tmp_path_factory) -> Path:
+    """Two experts per task (ids 0..7), no images: the replay acceptance set."""
+    out = tmp_path_factory.mktemp("experts2") / "experts"
+    generate_expert_set(out, Config(), ALL_TASKS, 2, seed=0)
+    return out

@@ -76,12 +76,11 @@ from s2r_cli.policy.spec import PolicyResources, make_policy, parse_spec
 from s2r_cli.recording.writer import EpisodeRecorder
 from s2r_cli.rollout import (
     EpisodeRunner,
+    EpisodeTape,
     EventFn,
     SceneSetup,
     episode_metadata,
     mark_aborted,
-    record_action_start,
-    record_snapshot,
 )
 from s2r_cli.session import Session
 from s2r_cli.tasks import ALL_TASKS, Task, parse_tasks, sample_scene
@@ -397,15 +396,16 @@ class ClosedLoop:
         spec: TrialSpec,
         t: int,
         closed: bool,
-        recorder: EpisodeRecorder,
+        tape: EpisodeTape,
         infer_ms: list[float],
     ) -> tuple[F64, Plan]:
-        """Observe, ask the policy, validate, plan from the measured pose (nothing moves)."""
+        """Observe (recorded), ask the policy, validate, plan from the measured pose; nothing
+        moves."""
         backend = self.runner.backend
         state = backend.driver.state()
         image = backend.camera.frame()
         poses = backend.world.object_poses()
-        record_snapshot(recorder, backend, state, image, poses)
+        tape.snapshot(state, image, poses)
         obs = make_observation(
             image,
             state.T_base_tcp,
@@ -443,28 +443,41 @@ class ClosedLoop:
 
     def run(self, spec: TrialSpec, recorder: EpisodeRecorder, initial: dict[str, F64]) -> _Outcome:
         """The loop; the caller owns the recorder (and marks the session)."""
-        backend = self.runner.backend
-        driver, world = backend.driver, backend.world
+        with EpisodeTape(recorder, self.runner.backend) as tape:
+            return self._loop(spec, recorder, tape, initial)
+
+    def _loop(
+        self,
+        spec: TrialSpec,
+        recorder: EpisodeRecorder,
+        tape: EpisodeTape,
+        initial: dict[str, F64],
+    ) -> _Outcome:
+        driver, world = self.runner.backend.driver, self.runner.backend.world
         knows_poses = world.object_poses() is not None
         infer_ms: list[float] = []
         motion_s = 0.0
         executed = 0
         closed = False  # the scene set-up opened the gripper
+
+        def outcome(status: str, reason: str, stop: str) -> _Outcome:
+            return _Outcome(status, reason, stop, executed, motion_s, tuple(infer_ms))
+
         try:
             self._call("reset", lambda: self.policy.reset(spec.context))
             for t in range(spec.n_chunks):
-                chunk, plan = self._next_plan(spec, t, closed, recorder, infer_ms)
+                chunk, plan = self._next_plan(spec, t, closed, tape, infer_ms)
                 first = plan.actions[0].index
 
                 def on_action(action: ActionPlan, chunk: F64 = chunk, first: int = first) -> None:
-                    if action.index == first:
-                        # The arm waited for the policy since the observation: a measured
-                        # sample at the chunk's start keeps the state as fresh as in a replay
-                        # (export-lerobot reads the state as of each action start).
-                        recorder.on_state(driver.state())
-                    record_action_start(
-                        recorder, backend, action, chunk if action.index == first else None
-                    )
+                    if action.index != first:
+                        tape.action_start(action)
+                        return
+                    # The arm waited for the policy since the observation: a measured sample at
+                    # the chunk's start keeps the state as fresh as in a replay (export-lerobot
+                    # reads the state as of each action start).
+                    recorder.on_state(driver.state())
+                    tape.action_start(action, chunk)
 
                 t_run = driver.now_s()
                 self.runner.executor.run(driver, plan, recorder, on_action)
@@ -474,23 +487,14 @@ class ClosedLoop:
                 if self.stop_on_success and knows_poses:
                     success, reason = world.label_success(spec.task.name, initial)
                     if success:
-                        record_snapshot(recorder, backend)
-                        return _Outcome(
-                            "success", reason, "success", executed, motion_s, tuple(infer_ms)
-                        )
+                        tape.snapshot()
+                        return outcome("success", reason, "success")
         except _TrialStop as stop:
-            record_snapshot(recorder, backend)
-            return _Outcome("failure", stop.reason, stop.kind, executed, motion_s, tuple(infer_ms))
-        record_snapshot(recorder, backend)
+            tape.snapshot()
+            return outcome("failure", stop.reason, stop.kind)
+        tape.snapshot()
         success, reason = world.label_success(spec.task.name, initial)
-        return _Outcome(
-            "success" if success else "failure",
-            reason,
-            "budget",
-            executed,
-            motion_s,
-            tuple(infer_ms),
-        )
+        return outcome("success" if success else "failure", reason, "budget")
 
 
 # --- the engine -------------------------------------------------------------------------------

@@ -8,8 +8,8 @@ once:
   episode (lift clear of the table, open the gripper, place the objects directly or with the
   pointer guide, go to the start configuration);
 * :func:`episode_metadata` — the ``/s2r/episode`` metadata (the same keys for both);
-* :func:`record_action_start` / :func:`record_snapshot` — what every executed action, every
-  observation and the episode end leave in the bag;
+* :class:`EpisodeTape` — what every executed action, every observation and the episode end
+  leave in the bag (frames rendered off the motion loop);
 * :func:`mark_aborted` — stop the arm and mark an interrupted episode for a rerun.
 
 The open-loop replay itself (one plan for the whole episode) is :meth:`EpisodeRunner.execute`;
@@ -18,8 +18,10 @@ the closed loop (one plan per chunk, from the measured pose) is :mod:`s2r_cli.ev
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Callable, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -142,19 +144,19 @@ class EpisodeRunner:
         k = ep.chunks.shape[1]
         flat = ep.chunks.reshape(-1, 8)
 
-        def on_action(action: ActionPlan) -> None:
-            i = action.index
-            record_action_start(
-                recorder, self.backend, action, flat[i : i + k] if i % k == 0 else None
-            )
+        with EpisodeTape(recorder, self.backend) as tape:
 
-        t0 = driver.now_s()
-        # the state before the first action (the driver samples only while it moves): every
-        # action start then has a measured state at or before it, as export-lerobot requires
-        recorder.on_state(driver.state())
-        self.executor.run(driver, plan, recorder, on_action)
-        t1 = driver.now_s()
-        record_snapshot(recorder, self.backend)
+            def on_action(action: ActionPlan) -> None:
+                i = action.index
+                tape.action_start(action, flat[i : i + k] if i % k == 0 else None)
+
+            t0 = driver.now_s()
+            # the state before the first action (the driver samples only while it moves): every
+            # action start then has a measured state at or before it, as export-lerobot requires
+            recorder.on_state(driver.state())
+            self.executor.run(driver, plan, recorder, on_action)
+            t1 = driver.now_s()
+            tape.snapshot()
         return t1 - t0
 
 
@@ -194,43 +196,90 @@ def episode_metadata(
     }
 
 
-def record_action_start(
-    recorder: EpisodeRecorder,
-    backend: Backend,
-    action: ActionPlan,
-    chunk: ArrayLike | None = None,
-) -> None:
-    """The executor's ``on_action_start`` hook: at the action's start, the chunk if one is sent
-    now (``/action_chunk``), the target and gripper command, a camera frame, the object poses
-    (where the world knows them), all on one stamp."""
-    t = backend.driver.now_s()
-    if chunk is not None:
-        recorder.record_chunk(t, chunk)
-    recorder.record_target(t, action.T_base_target, 1.0 if action.gripper_closed else 0.0)
-    recorder.record_image(t, backend.camera.frame())
-    poses = backend.world.object_poses()
-    if poses is not None:
-        recorder.record_objects(t, poses)
+class EpisodeTape:
+    """What an executed episode leaves in the bag besides the driver's state samples, written
+    without stalling the motion.
 
+    The executor's ``on_action_start`` hook runs inside the driver's sampling loop (lab/fr3:
+    franky's motion loop, which also feeds the >= 100 Hz state samples), so a hook that renders a
+    frame there starves the state record (seen on the lab: 0.1-0.25 s gaps at every action
+    start). Here the hook only records the small messages and freezes the camera
+    (:meth:`Camera.capture`, fast); frames render on one worker thread, in order, into the
+    recorder (whose ``record_*`` methods are thread-safe). Leaving the ``with`` block waits for
+    them, so use it inside the recorder's ``with``::
 
-def record_snapshot(
-    recorder: EpisodeRecorder,
-    backend: Backend,
-    state: RobotState | None = None,
-    image: NDArray[np.uint8] | None = None,
-    object_poses: Mapping[str, F64] | None = None,
-) -> float:
-    """The measured state, a camera frame and the object poses now (the episode end, or what a
-    closed-loop policy is shown: pass the ``state`` / ``image`` / ``object_poses`` it was given).
-    Returns the stamp of the frame."""
-    driver = backend.driver
-    recorder.on_state(driver.state() if state is None else state)
-    t = driver.now_s()
-    recorder.record_image(t, backend.camera.frame() if image is None else image)
-    poses = backend.world.object_poses() if object_poses is None else object_poses
-    if poses is not None:
-        recorder.record_objects(t, poses)
-    return t
+        with recorder, EpisodeTape(recorder, backend) as tape:
+            executor.run(driver, plan, recorder, lambda a: tape.action_start(a, chunk_for(a)))
+            tape.snapshot()
+    """
+
+    def __init__(self, recorder: EpisodeRecorder, backend: Backend) -> None:
+        self.recorder = recorder
+        self.backend = backend
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="s2r-frames")
+        self._pending: list[Future[None]] = []
+
+    def action_start(self, action: ActionPlan, chunk: ArrayLike | None = None) -> None:
+        """At an action's start: the chunk if one is sent now (``/action_chunk``), the target
+        and gripper command, a camera frame, the object poses (where the world knows them), all
+        on one stamp."""
+        t = self.backend.driver.now_s()
+        if chunk is not None:
+            self.recorder.record_chunk(t, chunk)
+        self.recorder.record_target(t, action.T_base_target, 1.0 if action.gripper_closed else 0.0)
+        self.frame(t)
+        poses = self.backend.world.object_poses()
+        if poses is not None:
+            self.recorder.record_objects(t, poses)
+
+    def frame(self, t_s: float, image: NDArray[np.uint8] | None = None) -> None:
+        """A camera frame stamped ``t_s``: ``image`` if already taken, else captured now and
+        rendered on the worker thread."""
+        if image is not None:
+            self.recorder.record_image(t_s, image)
+            return
+        render = self.backend.camera.capture()
+        self._pending.append(self._pool.submit(lambda: self.recorder.record_image(t_s, render())))
+
+    def snapshot(
+        self,
+        state: RobotState | None = None,
+        image: NDArray[np.uint8] | None = None,
+        object_poses: Mapping[str, F64] | None = None,
+    ) -> float:
+        """The measured state, a camera frame and the object poses now (the episode end, or what
+        a closed-loop policy is shown: pass the ``state`` / ``image`` / ``object_poses`` it was
+        given). Returns the stamp of the frame."""
+        driver = self.backend.driver
+        self.recorder.on_state(driver.state() if state is None else state)
+        t = driver.now_s()
+        self.frame(t, image)
+        poses = self.backend.world.object_poses() if object_poses is None else object_poses
+        if poses is not None:
+            self.recorder.record_objects(t, poses)
+        return t
+
+    def wait(self) -> None:
+        """Block until every captured frame is recorded; re-raises a render failure."""
+        pending, self._pending = self._pending, []
+        for future in pending:
+            future.result()
+
+    def close(self) -> None:
+        try:
+            self.wait()
+        finally:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+
+    def __enter__(self) -> EpisodeTape:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, *_: object) -> None:
+        if exc_type is None:
+            self.close()
+            return
+        with contextlib.suppress(Exception):  # the exception in flight is the one to report
+            self.close()
 
 
 def mark_aborted(

@@ -20,7 +20,10 @@ def run(*args: str):
 
 
 def digests(folder: Path) -> dict[str, str]:
-    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.glob("episode_*.npz"))}
+    return {
+        p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.glob("episode_*.npz"))
+    }
 
 
 @pytest.fixture(scope="module")
@@ -52,33 +55,80 @@ def test_every_saved_expert_succeeded_and_is_consistent(small_set):
 
 def test_same_seed_is_byte_identical_whatever_the_workers(small_set, tmp_path):
     out = tmp_path / "again"
-    assert run("generate-experts", "-n", "1", "--out", str(out), "--images", "--workers", "2").exit_code == 0
+    assert (
+        run(
+            "generate-experts", "-n", "1", "--out", str(out), "--images", "--workers", "2"
+        ).exit_code
+        == 0
+    )
     assert digests(out) == digests(small_set)
     assert (out / "manifest.json").read_bytes() == (small_set / "manifest.json").read_bytes()
 
 
 def test_shards_union_equals_the_full_set(small_set, tmp_path):
     for i in range(2):
-        r = run("generate-experts", "-n", "1", "--images", "--shard", f"{i}/2", "--out", str(tmp_path / "sharded" / f"shard_{i}"))
+        r = run(
+            "generate-experts",
+            "-n",
+            "1",
+            "--images",
+            "--shard",
+            f"{i}/2",
+            "--out",
+            str(tmp_path / "sharded" / f"shard_{i}"),
+        )
         assert r.exit_code == 0, r.output
-    union = {**digests(tmp_path / "sharded" / "shard_0"), **digests(tmp_path / "sharded" / "shard_1")}
+    union = {
+        **digests(tmp_path / "sharded" / "shard_0"),
+        **digests(tmp_path / "sharded" / "shard_1"),
+    }
     assert union == digests(small_set)
     assert load_expert_set(tmp_path / "sharded").episode_ids == [0, 1, 2, 3]
 
 
 def test_resume_and_overwrite(small_set, tmp_path):
     out = tmp_path / "partial"
-    assert run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out)).exit_code == 0
+    assert (
+        run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out)).exit_code
+        == 0
+    )
     refused = run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out))
     assert refused.exit_code == 1
     assert "is not empty; pass --resume" in refused.output
     (out / "episode_000000.npz").write_bytes(b"truncated")  # a corrupt file is regenerated
-    resumed = run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out), "--resume")
+    resumed = run(
+        "generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out), "--resume"
+    )
     assert resumed.exit_code == 0, resumed.output
     assert load_episode(out / "episode_000000.npz").success
-    other = run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--seed", "1", "--out", str(out), "--resume")
+    other = run(
+        "generate-experts",
+        "-n",
+        "1",
+        "--tasks",
+        "push_left_red",
+        "--seed",
+        "1",
+        "--out",
+        str(out),
+        "--resume",
+    )
     assert other.exit_code == 1 and "different seed" in other.output
-    assert run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--seed", "1", "--out", str(out), "--overwrite").exit_code == 0
+    assert (
+        run(
+            "generate-experts",
+            "-n",
+            "1",
+            "--tasks",
+            "push_left_red",
+            "--seed",
+            "1",
+            "--out",
+            str(out),
+            "--overwrite",
+        ).exit_code
+        == 0
+    )
 
 
 @pytest.mark.parametrize(

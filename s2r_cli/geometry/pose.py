@@ -210,7 +210,9 @@ def interpolate(
     Returns an ``(n, 7)`` array with ``n >= 1``; ``n = 1`` (just ``b``) when the poses are close.
     """
     if not max_step_m > 0 or not max_step_rad > 0:
-        raise PoseError(f"interpolation step must be positive, got {max_step_m} m / {max_step_rad} rad")
+        raise PoseError(
+            f"interpolation step must be positive, got {max_step_m} m / {max_step_rad} rad"
+        )
     a = check_pose(T_base_a, "interpolation start")
     b = check_pose(T_base_b, "interpolation end")
     return interpolate_unchecked(a, b, max_step_m, max_step_rad)

@@ -55,25 +55,24 @@ def _root(
 
 def _register() -> None:
     """Explicit registration of every command (no import side effects)."""
-    from s2r_cli.cli.commands import generate
+    from s2r_cli.cli.commands import (
+        calibrate,
+        evaluate,
+        export,
+        gap_report,
+        generate,
+        replay,
+        serve,
+    )
 
     app.command("generate-experts")(generate.generate_experts)
-    for name, module, func in _OPTIONAL:
-        try:
-            mod = __import__(f"s2r_cli.cli.commands.{module}", fromlist=[func])
-        except ModuleNotFoundError:
-            continue
-        app.command(name)(getattr(mod, func))
+    app.command("calibrate")(calibrate.calibrate)
+    app.command("replay")(replay.replay)
+    app.command("evaluate")(evaluate.evaluate)
+    app.command("serve-policy")(serve.serve_policy)
+    app.command("export-lerobot")(export.export_lerobot)
+    app.command("gap-report")(gap_report.gap_report)
 
-
-_OPTIONAL: tuple[tuple[str, str, str], ...] = (
-    ("calibrate", "calibrate", "calibrate"),
-    ("replay", "replay", "replay"),
-    ("evaluate", "evaluate", "evaluate"),
-    ("export-lerobot", "export", "export_lerobot"),
-    ("gap-report", "gap_report", "gap_report"),
-    ("serve-policy", "serve", "serve_policy"),
-)
 
 _register()
 

@@ -124,7 +124,7 @@ class Session:
     """
 
     def __init__(self, path: Path, info: SessionInfo, entries: Mapping[int, EpisodeEntry]):
-        self.path = path
+        self.path = Path(path).absolute()  # bag paths built from it stay valid whatever the cwd
         self.info = info
         self._entries = dict(entries)
         self._lock = threading.Lock()

@@ -268,3 +268,12 @@ def test_sigint_leaves_a_valid_session_that_resumes(expert_set, tmp_path):
     final = Session.open(out)
     assert sorted(final.entries) == [0, 1]
     assert all(e.status in ("success", "failure") for e in final.entries.values())
+
+
+def test_relative_out_folder_stores_session_relative_bags(expert_set, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    result = run("replay", "--experts", str(expert_set), "--backend", "sim", "--out", "runs/rel", "--episodes", "0")
+    assert result.exit_code == 0, result.output
+    entry = Session.open(Path("runs/rel")).entries[0]
+    assert entry.bag == "bags/episode_000000"
+    assert bag_topics(Path("runs/rel") / entry.bag)["/target_pose"] == 64

@@ -10,8 +10,8 @@ import typer
 from rich.table import Table
 
 from s2r_cli.backends.factory import BackendOptions
-from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console, progress
-from s2r_cli.evaluate import EvaluationSummary, TaskSummary, TrialResult, evaluate_policy
+from s2r_cli.cli.common import ConfigOpt, EpisodeProgress, SetOpt, build_config, console, progress
+from s2r_cli.evaluate import EvaluationSummary, TaskSummary, evaluate_policy
 
 
 def evaluate(
@@ -105,29 +105,11 @@ def evaluate(
     del resume
     cfg = build_config(config, set_)
     with progress() as bar:
-        job = bar.add_task("evaluate", total=None, status="")
-        counts = {"success": 0, "failure": 0}
-
-        def on_start(total: int, done: int) -> None:
-            bar.update(
-                job, total=total, completed=done, status=f"{done} already done" if done else ""
-            )
-
-        def on_trial(r: TrialResult) -> None:
-            counts[r.status] = counts.get(r.status, 0) + 1
-            bar.update(
-                job,
-                advance=1,
-                status=f"[green]{counts['success']} ok[/] [red]{counts['failure']} failed[/] · "
-                f"trial {r.episode_id} {r.task} {r.status}",
-            )
-
-        def on_event(msg: str) -> None:
-            bar.console.print(f"  [dim]{msg}[/]", highlight=False)
-
+        shown = EpisodeProgress(bar, "evaluate")
         summary = evaluate_policy(
             policy, backend, cfg, tasks, trials, out, seed, BackendOptions(robot_ip, camera),
-            experts, on_event, on_trial, on_start,
+            experts, shown.on_event, lambda r: shown.on_result(r.episode_id, r.status, f"trial {r.task}"),
+            shown.on_start,
             stop_on_success=stop_on_success, guide=guide, device=device,
         )  # fmt: skip
     console.print(_summary_table(summary))

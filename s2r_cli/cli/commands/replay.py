@@ -9,8 +9,8 @@ import typer
 from rich.table import Table
 
 from s2r_cli.backends.factory import BackendOptions
-from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console, progress
-from s2r_cli.replay import EpisodeResult, ReplaySummary, replay_session
+from s2r_cli.cli.common import ConfigOpt, EpisodeProgress, SetOpt, build_config, console, progress
+from s2r_cli.replay import ReplaySummary, replay_session
 from s2r_cli.session import Session
 
 STATUS_STYLE = {"success": "green", "failure": "red", "aborted": "yellow"}
@@ -61,28 +61,11 @@ def replay(
     del resume
     cfg = build_config(config, set_)
     with progress() as bar:
-        job = bar.add_task("replay", total=None, status="")
-        counts = {"success": 0, "failure": 0}
-
-        def on_start(total: int, done: int) -> None:
-            bar.update(
-                job, total=total, completed=done, status=f"{done} already done" if done else ""
-            )
-
-        def on_episode(r: EpisodeResult) -> None:
-            counts[r.status] = counts.get(r.status, 0) + 1
-            bar.update(
-                job,
-                advance=1,
-                status=f"[green]{counts['success']} ok[/] [red]{counts['failure']} failed[/] · ep {r.episode_id} {r.status}",
-            )
-
-        def on_event(msg: str) -> None:
-            bar.console.print(f"  [dim]{msg}[/]")
-
+        shown = EpisodeProgress(bar, "replay")
         summary = replay_session(
             experts, out, backend, cfg, episodes, not no_calibrate, dry_run,
-            BackendOptions(robot_ip, camera), on_event, on_episode, on_start,
+            BackendOptions(robot_ip, camera), shown.on_event,
+            lambda r: shown.on_result(r.episode_id, r.status), shown.on_start,
         )  # fmt: skip
     if dry_run:
         console.print(

@@ -29,6 +29,21 @@ def run(*args: str):
     return runner.invoke(app, list(args), catch_exceptions=False)
 
 
+def replay(experts: Path, out: Path | str, backend: str, episodes: str, *extra: str):
+    return run(
+        "replay",
+        "--experts",
+        str(experts),
+        "--backend",
+        backend,
+        "--out",
+        str(out),
+        "--episodes",
+        episodes,
+        *extra,
+    )
+
+
 def bag_topics(bag: Path) -> dict[str, int]:
     with AnyReader([bag]) as reader:
         return {c.topic: c.msgcount for c in reader.connections}
@@ -45,17 +60,7 @@ def test_topic_constants_match_the_documented_set():
 
 def test_sim_replay_writes_valid_bags_and_resumes(expert_set, tmp_path):
     out = tmp_path / "sim_run"
-    result = run(
-        "replay",
-        "--experts",
-        str(expert_set),
-        "--backend",
-        "sim",
-        "--out",
-        str(out),
-        "--episodes",
-        "0-1",
-    )
+    result = replay(expert_set, out, "sim", "0-1")
     assert result.exit_code == 0, result.output
     assert "2 success" in result.output
     session = Session.open(out)
@@ -66,17 +71,7 @@ def test_sim_replay_writes_valid_bags_and_resumes(expert_set, tmp_path):
         assert ALL_TOPICS <= set(counts)
         assert counts["/target_pose"] == 64 and counts["/action_chunk"] == 8
         assert counts["/camera/color/image_raw"] >= 64
-    again = run(
-        "replay",
-        "--experts",
-        str(expert_set),
-        "--backend",
-        "sim",
-        "--out",
-        str(out),
-        "--episodes",
-        "0-1",
-    )
+    again = replay(expert_set, out, "sim", "0-1")
     assert again.exit_code == 0 and "2 skipped (already done)" in again.output
 
 
@@ -128,17 +123,7 @@ def test_output_folder_holding_another_session_is_refused(expert_set, tmp_path):
     Session.create(
         out, kind="replay", experts=expert_set, backend="lab", executor="joint", config={}
     )
-    result = run(
-        "replay",
-        "--experts",
-        str(expert_set),
-        "--backend",
-        "sim",
-        "--out",
-        str(out),
-        "--episodes",
-        "0",
-    )
+    result = replay(expert_set, out, "sim", "0")
     assert result.exit_code == 1
     assert "holds another session" in result.output
 
@@ -164,17 +149,7 @@ def test_calibrate_in_the_lab_shows_every_step(expert_set):
 @pytest.mark.slow
 def test_lab_replay_records_every_topic_and_resumes(expert_set, tmp_path):
     out = tmp_path / "lab_run"
-    result = run(
-        "replay",
-        "--experts",
-        str(expert_set),
-        "--backend",
-        "lab",
-        "--out",
-        str(out),
-        "--episodes",
-        "0,2",
-    )
+    result = replay(expert_set, out, "lab", "0,2")
     assert result.exit_code == 0, result.output
     session = Session.open(out)
     assert sorted(session.entries) == [0, 2]
@@ -189,17 +164,7 @@ def test_lab_replay_records_every_topic_and_resumes(expert_set, tmp_path):
         rate_hz = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
         assert rate_hz >= 100
     assert sum(e.status == "success" for e in session.entries.values()) >= 1
-    again = run(
-        "replay",
-        "--experts",
-        str(expert_set),
-        "--backend",
-        "lab",
-        "--out",
-        str(out),
-        "--episodes",
-        "0,2",
-    )
+    again = replay(expert_set, out, "lab", "0,2")
     assert again.exit_code == 0 and "2 skipped" in again.output
 
 
@@ -253,17 +218,7 @@ def test_sigint_leaves_a_valid_session_that_resumes(expert_set, tmp_path):
         "franky_sim"
         not in subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     )
-    resumed = run(
-        "replay",
-        "--experts",
-        str(expert_set),
-        "--backend",
-        "lab",
-        "--out",
-        str(out),
-        "--episodes",
-        "0-1",
-    )
+    resumed = replay(expert_set, out, "lab", "0-1")
     assert resumed.exit_code == 0, resumed.output
     final = Session.open(out)
     assert sorted(final.entries) == [0, 1]
@@ -272,7 +227,17 @@ def test_sigint_leaves_a_valid_session_that_resumes(expert_set, tmp_path):
 
 def test_relative_out_folder_stores_session_relative_bags(expert_set, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    result = run("replay", "--experts", str(expert_set), "--backend", "sim", "--out", "runs/rel", "--episodes", "0")
+    result = run(
+        "replay",
+        "--experts",
+        str(expert_set),
+        "--backend",
+        "sim",
+        "--out",
+        "runs/rel",
+        "--episodes",
+        "0",
+    )
     assert result.exit_code == 0, result.output
     entry = Session.open(Path("runs/rel")).entries[0]
     assert entry.bag == "bags/episode_000000"

@@ -111,7 +111,8 @@ DECOMPOSITION_HEADER = ["Metric", "Path measured", "Reaching", "Contact", "Full"
 def _rich(title: str, header: Sequence[str], rows: Sequence[Sequence[str]]) -> Table:
     t = Table(title=title, title_justify="left")
     for i, h in enumerate(header):
-        t.add_column(h, justify="left" if i < 2 else "right")
+        # first column (task / metric names) never truncated
+        t.add_column(h, justify="left" if i < 2 else "right", no_wrap=i == 0)
     for r in rows:
         t.add_row(*r)
     return t

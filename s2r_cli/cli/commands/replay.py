@@ -79,7 +79,11 @@ def _summary_table(summary: ReplaySummary) -> Table:
     session = Session.open(summary.session)
     table = Table(title=f"replay session {summary.session}", title_justify="left")
     for col in ("episode", "task", "status", "placement error", "motion", "wall", "reason"):
-        table.add_column(col, justify="left" if col in ("task", "reason", "status") else "right")
+        table.add_column(
+            col,
+            justify="left" if col in ("task", "reason", "status") else "right",
+            no_wrap=col != "reason",
+        )
     for i, e in sorted(session.entries.items()):
         style = STATUS_STYLE.get(e.status, "")
         table.add_row(

@@ -95,8 +95,9 @@ class FrankyDriverConfig:
             "gripper_closed_width_m": cfg.robot.gripper_closed_width_m,
             "gripper_speed_m_s": cfg.robot.gripper_speed_m_s,
             "gripper_force_n": cfg.robot.gripper_force_n,
-            # sample above the recording rate, never below 100 Hz
-            "state_rate_hz": max(2.0 * cfg.recording.state_rate_hz, 100.0),
+            # sample 25 % above the recording rate (margin for scheduling jitter), never below
+            # 100 Hz; every sample costs CPU that the lab's 1 kHz simulation loop also needs
+            "state_rate_hz": max(1.25 * cfg.recording.state_rate_hz, 100.0),
         }
         values.update(overrides)
         return cls(**values)  # type: ignore[arg-type]

@@ -54,6 +54,14 @@ class PolicyError(S2RError):
     """A policy could not be loaded, did not answer, or returned an invalid chunk."""
 
 
+class PolicyConnectionError(PolicyError):
+    """A policy server could not be reached, dropped the connection or timed out.
+
+    The transport failed, not the policy: ``s2r evaluate`` marks the trial aborted and stops
+    the run (to be resumed once the server is back) instead of recording a failed trial.
+    """
+
+
 class ExportError(S2RError):
     """A dataset export failed."""
 

@@ -12,8 +12,9 @@ for up to ``expert.m_chunks`` chunks, or until the world reports success (checke
 chunk where the world knows object poses: sim, lab). A reply that is not a valid chunk, a policy
 that raises, or a chunk whose targets leave the envelope stops the trial *before anything of that
 chunk moves*; the trial is recorded as a failure with the reason. A policy server that cannot be
-reached any more (connection refused, lost, timed out) is not the policy's failure: the trial is
-marked aborted and the run stops with the error, to be resumed once the server is back.
+reached any more (connection refused, lost, timed out: the client raises
+:class:`~s2r_cli.errors.PolicyConnectionError`) is not the policy's failure: the trial is marked
+aborted and the run stops with the error, to be resumed once the server is back.
 
 Scenes. Without an expert set, each trial samples its own scene from
 ``SeedSequence([seed, task_index, trial])`` (:func:`s2r_cli.tasks.sample_scene`), resampled until
@@ -56,6 +57,7 @@ from s2r_cli.backends.factory import BACKENDS, BackendOptions, open_backend
 from s2r_cli.config import Config
 from s2r_cli.errors import (
     InputError,
+    PolicyConnectionError,
     PolicyError,
     PoseError,
     S2RError,
@@ -346,14 +348,6 @@ class _TrialStop(Exception):
         self.kind, self.reason = kind, reason
 
 
-def lost_connection(exc: PolicyError) -> bool:
-    """Whether a :class:`PolicyError` reports a transport failure (a ``ws://`` server refused,
-    dropped or timed out), not a failing policy: the client raises it ``from`` the socket error."""
-    from websockets.exceptions import ConnectionClosed, InvalidHandshake
-
-    return isinstance(exc.__cause__, OSError | ConnectionClosed | InvalidHandshake)
-
-
 @dataclass(frozen=True)
 class _Outcome:
     status: str
@@ -380,9 +374,9 @@ class ClosedLoop:
         """A call into the policy: its failures stop the trial; a lost server stops the run."""
         try:
             return fn()
+        except PolicyConnectionError:
+            raise  # a ws:// server refused, dropped or timed out: not the policy's failure
         except PolicyError as exc:
-            if lost_connection(exc):
-                raise
             raise _TrialStop("policy", f"{what}: {exc}") from None
         except S2RError as exc:
             raise _TrialStop("policy", f"{what}: {exc}") from None

@@ -17,13 +17,12 @@ import numpy as np
 import pytest
 
 from s2r_cli.config import Config, load_config
-from s2r_cli.errors import InputError, PolicyError, SessionError
+from s2r_cli.errors import InputError, PolicyConnectionError, PolicyError, SessionError
 from s2r_cli.evaluate import (
     EVALUATION_FILE,
     TrialResult,
     _ScenePlanner,
     evaluate_policy,
-    lost_connection,
     plan_trials,
     sample_trial_scene,
     trial_episode_id,
@@ -152,17 +151,6 @@ def test_expert_trials_are_the_expert_episodes(cfg: Config, experts: Path) -> No
         plan_trials((task_by_name("push_right_red"),), 1, 0, cfg, es, True, print)
 
 
-def test_lost_connection_is_told_from_a_failing_policy() -> None:
-    try:
-        try:
-            raise ConnectionRefusedError(111, "Connection refused")
-        except OSError as exc:
-            raise PolicyError("policy server at ws://x:1 does not answer") from exc
-    except PolicyError as err:
-        assert lost_connection(err)
-    assert not lost_connection(PolicyError("policy server at ws://x:1: policy failed: boom"))
-
-
 # --- bad input, before anything opens -------------------------------------------------------
 
 
@@ -170,7 +158,7 @@ def test_server_that_does_not_answer_is_named_and_nothing_is_created(
     cfg: Config, tmp_path: Path
 ) -> None:
     port = free_port()
-    with pytest.raises(PolicyError, match=rf"ws://127\.0\.0\.1:{port} does not answer"):
+    with pytest.raises(PolicyConnectionError, match=rf"ws://127\.0\.0\.1:{port} does not answer"):
         evaluate_policy(f"ws://127.0.0.1:{port}", "sim", cfg, "push_left_red", 1, tmp_path / "run")
     assert not (tmp_path / "run").exists()
 
@@ -369,10 +357,30 @@ def test_server_lost_mid_trial_aborts_the_run_for_a_resume(cfg: Config, tmp_path
     out = tmp_path / "lost"
     with PolicyServer(Slow(moves(0.0)), port=0) as server:
         client = WebsocketPolicy(server.uri, infer_timeout_s=0.2)
-        with pytest.raises(PolicyError, match=rf"{server.uri} did not reply within 0.2 s"):
+        with pytest.raises(
+            PolicyConnectionError, match=rf"{server.uri} did not reply within 0.2 s"
+        ):
             evaluate_policy(client, "sim", cfg, "push_left_red", 1, out)
         client.close()
     entry = Session.open(out).entry(0)
     assert entry is not None and entry.status == "aborted" and "did not reply" in entry.reason
     assert Session.open(out).pending([0]) == [0]
     assert json.loads((out / EVALUATION_FILE).read_text())["trials"] == []
+
+
+def test_lost_server_is_told_from_a_failing_policy_by_its_type(cfg: Config, tmp_path: Path) -> None:
+    """A PolicyConnectionError (what the ws:// client raises for a refused, dropped or timed-out
+    server) aborts the run for a resume; any other PolicyError is the policy's failure."""
+    lost = FixedPolicy(
+        error=PolicyConnectionError("policy server at ws://x:1 closed the connection")
+    )
+    out = tmp_path / "lost"
+    with pytest.raises(PolicyConnectionError, match="ws://x:1 closed the connection"):
+        evaluate_policy(lost, "sim", cfg, "push_left_red", 1, out)
+    entry = Session.open(out).entry(0)
+    assert entry is not None and entry.status == "aborted" and "ws://x:1" in entry.reason
+    refused = FixedPolicy(error=PolicyError("policy server at ws://x:1: policy failed: boom"))
+    summary = evaluate_policy(refused, "sim", cfg, "push_left_red", 1, tmp_path / "refused")
+    (r,) = summary.results
+    assert (r.status, r.stop) == ("failure", "policy")
+    assert r.reason == "chunk 0: policy server at ws://x:1: policy failed: boom"

@@ -663,3 +663,78 @@ def test_sim_replay_session_exports_and_matches(generated_experts: Path, tmp_pat
     assert summary.episodes == len(bags) == 1
     meta, arrays = load_fresh(out, tmp_path, "local/real")
     assert_matches(meta, arrays, [expected_from_bag(b) for b in bags])
+
+
+# ------------------------------------------- an evaluation with a trial stopped at chunk 0
+
+
+class _RefusedFirstTrial:
+    """Trial 0: its first chunk holds a NaN (refused before anything moves: a complete bag
+    without /target_pose). Trial 1: one chunk, then a NaN (a failure of 8 frames)."""
+
+    def __init__(self) -> None:
+        self.resets = 0
+        self.t = 0
+
+    @property
+    def metadata(self) -> dict[str, Any]:
+        return {"policy": "refused-first", "action_dim": 8, "chunk_size": 8}
+
+    def reset(self, context: Any = None) -> None:
+        self.resets += 1
+        self.t = 0
+
+    def infer(self, obs: Any) -> dict[str, Any]:
+        self.t += 1
+        chunk = np.zeros((8, 8))
+        chunk[:, 2] = 0.005
+        chunk[:, 6] = 1.0
+        if self.resets == 1 or self.t > 1:
+            chunk[3, 1] = np.nan
+        return {"actions": chunk}
+
+    def close(self) -> None:
+        pass
+
+
+def test_trial_stopped_at_chunk_0_is_a_skipped_zero_frame_episode(tmp_path: Path) -> None:
+    from s2r_cli.config import load_config
+    from s2r_cli.evaluate import evaluate_policy
+    from s2r_cli.recording.reader import read_episode_bag
+    from s2r_cli.session import Session
+
+    cfg = load_config(overrides=["camera.width=64", "camera.height=64"])
+    run = tmp_path / "runs" / "eval"
+    summary = evaluate_policy(_RefusedFirstTrial(), "sim", cfg, "push_left_red", 2, run)
+    assert [(r.episode_id, r.status, r.chunks) for r in summary.results] == [
+        (0, "failure", 0),
+        (4, "failure", 1),
+    ]
+    stopped = Session.open(run).entry(0)
+    assert stopped is not None and stopped.bag is not None  # complete, without /target_pose
+    assert read_episode_bag(run / stopped.bag, required=()).topic_counts["/target_pose"] == 0
+
+    out = tmp_path / "datasets" / "eval"
+    result = export_lerobot(run, out, "local/eval", include_failures=True)
+    assert [w.episode_id for w in result.written] == [4] and result.frames == 8
+    (skip,) = result.skipped
+    assert skip.episode_id == 0
+    assert skip.reason == (
+        "failure: chunk 0: action 3 field dy is not finite; 0 frames: it stopped before its "
+        "first action, nothing to export"
+    )
+    meta, arrays = load_fresh(out, tmp_path, "local/eval")
+    want = expected_from_bag(run / "bags" / "episode_000004")
+    assert (meta["num_episodes"], meta["num_frames"]) == (1, 8)
+    np.testing.assert_array_equal(arrays["action"], want.action.astype(np.float32))
+    np.testing.assert_array_equal(arrays["observation.state"], want.state.astype(np.float32))
+    np.testing.assert_array_equal(arrays["observation.joints"], want.joints.astype(np.float32))
+    assert meta["tasks"] == [want.instruction] * 8
+    got = arrays["img:observation.images.front"].astype(np.float64)
+    assert got.shape == want.images["front"].shape == (8, 64, 64, 3)
+    assert np.abs(got - want.images["front"]).mean() < 12.0  # decoded video
+    # without --include-failures nothing is left to export: one line naming both reasons
+    with pytest.raises(
+        ExportError, match=r"no episodes to export .*0 frames: .*--include-failures"
+    ):
+        export_lerobot(run, tmp_path / "none", "local/none")

@@ -3,6 +3,7 @@ recorder and session index, read back through the real bag reader."""
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -10,11 +11,18 @@ import numpy as np
 import pytest
 
 from s2r_cli.backends.base import RobotState
-from s2r_cli.config import Config
+from s2r_cli.config import Config, load_config
 from s2r_cli.errors import InputError, S2RError, SessionError
+from s2r_cli.evaluate import evaluate_policy
 from s2r_cli.expert_set import load_expert_set
 from s2r_cli.gap import GapConfig, build_gap_report
-from s2r_cli.gap.pairs import load_pairs, measured_path, sim_target_path, target_object
+from s2r_cli.gap.pairs import (
+    TARGET_TOLERANCE_M,
+    load_pairs,
+    measured_path,
+    sim_target_path,
+    target_object,
+)
 from s2r_cli.generate import generate_expert_set
 from s2r_cli.recording.reader import read_episode_bag
 from s2r_cli.recording.writer import EpisodeRecorder
@@ -25,9 +33,16 @@ T0 = 500.0  # backend clock at the start of each episode
 
 
 @pytest.fixture(scope="module")
-def experts(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("gap_pairs") / "experts"
-    generate_expert_set(out, Config(), ALL_TASKS, 1, seed=3)
+def experts(expert_set) -> Path:
+    """One expert per task (ids 0..3): the session-wide set of tests/conftest.py."""
+    return expert_set
+
+
+@pytest.fixture(scope="module")
+def other_experts(tmp_path_factory) -> Path:
+    """Another expert set (another seed) whose episode 0 is also push_left_red."""
+    out = tmp_path_factory.mktemp("gap_pairs_other") / "experts"
+    generate_expert_set(out, Config(), ALL_TASKS[:1], 1, seed=3)
     return out
 
 
@@ -43,12 +58,24 @@ def record_session(
     with_tcp: bool = True,
     target_shift_m: float = 0.0,
     task_override: dict[int, str] | None = None,
+    with_expert_set: bool = True,
+    chunks_run: dict[int, int] | None = None,
+    chunk_shift: float = 0.0,
+    reason: str = "",
 ) -> Path:
-    """A session as ``s2r replay`` writes it, the measured path being the expert's own sim run
-    (offset by ``offset_m`` along x below 5 cm, as a contact-phase gap)."""
+    """A session as ``s2r replay`` (or ``s2r evaluate``, ``kind="evaluate"``) writes it, the
+    measured path being the expert's own sim run (offset by ``offset_m`` along x below 5 cm, as
+    a contact-phase gap). ``with_expert_set=False``: session.json names no expert set (an
+    evaluation on sampled scenes); ``chunks_run``: episode id -> chunks that ran (a trial
+    stopped early); ``chunk_shift``: added to every recorded chunk's dx (another policy's)."""
     es = load_expert_set(experts)
     session = Session.create(
-        path, kind=kind, experts=experts, backend=backend, executor="joint", config={}
+        path,
+        kind=kind,
+        experts=experts if with_expert_set else None,
+        backend=backend,
+        executor="joint",
+        config={},
     )
     for eid in ids if ids is not None else es.episode_ids:
         ep = es.load(eid, with_images=False)
@@ -72,11 +99,16 @@ def record_session(
         with rec:
             targets = ep.target_T_base_tcp.copy()
             targets[:, 0] += target_shift_m
+            chunks = ep.chunks.copy()
+            chunks[..., 0] += chunk_shift
+            k = ep.chunks.shape[1]
             for i, (t, T, g) in enumerate(
                 zip(ep.action_t_s, targets, ep.target_gripper, strict=True)
             ):
-                if i % ep.chunks.shape[1] == 0:
-                    rec.record_chunk(T0 + t, ep.chunks[i // ep.chunks.shape[1]])
+                if i >= (chunks_run or {}).get(eid, len(chunks)) * k:
+                    break
+                if i % k == 0:
+                    rec.record_chunk(T0 + t, chunks[i // k])
                 rec.record_target(T0 + t, T, g)
                 rec.record_image(T0 + t, np.zeros((4, 4, 3), np.uint8))
             if with_tcp:
@@ -90,7 +122,7 @@ def record_session(
             for t, poses in zip(ep.t_s[::10], ep.object_poses[::10], strict=True):
                 rec.record_objects(T0 + t, dict(zip(ep.object_names, poses, strict=True)))
         session.mark(eid, status, task=task, instruction=ep.instruction, bag=rec.result_path,
-                     reason="", placement_error_m=0.004 * (eid + 1))  # fmt: skip
+                     reason=reason, placement_error_m=0.004 * (eid + 1))  # fmt: skip
     return path
 
 
@@ -202,7 +234,7 @@ def test_corrupt_bag_is_listed(experts, tmp_path):
     assert "episode_000001" in loaded.excluded[0].reason
 
 
-def test_session_of_another_expert_set(experts, tmp_path):
+def test_session_of_another_expert_set(experts, other_experts, tmp_path):
     run = record_session(
         tmp_path / "task", experts, ids=[0, 1], task_override={1: "push_right_blue"}
     )
@@ -211,13 +243,11 @@ def test_session_of_another_expert_set(experts, tmp_path):
     run = record_session(tmp_path / "targets", experts, ids=[0], target_shift_m=0.02)
     with pytest.raises(SessionError, match=r"targets differ .* by up to 2.00 cm"):
         load_pairs(experts, run)
-    other = tmp_path / "other_experts"
-    generate_expert_set(other, Config(), ALL_TASKS[:1], 1, seed=3)  # ids 0 only
     run = record_session(tmp_path / "ids", experts, ids=[2, 3])
     with pytest.raises(
         SessionError, match=r"none of its 2 episode ids \(2..3\) is in the expert set"
     ):
-        load_pairs(other, run)
+        load_pairs(other_experts, run)  # ids 0 only
 
 
 def test_sessions_without_bags_and_wrong_kinds(experts, lab_session, tmp_path):
@@ -236,8 +266,8 @@ def test_sessions_without_bags_and_wrong_kinds(experts, lab_session, tmp_path):
     )
     with pytest.raises(SessionError, match="session has no bags"):
         load_pairs(experts, aborted)
-    ev = record_session(tmp_path / "eval", experts, kind="evaluate", ids=[0])
-    with pytest.raises(SessionError, match="'evaluate' session"):
+    ev = record_session(tmp_path / "eval", experts, kind="evaluate", ids=[0], with_expert_set=False)
+    with pytest.raises(SessionError, match="evaluation on sampled scenes, without an expert set"):
         load_pairs(experts, ev)
     with pytest.raises(InputError, match="baseline must be a 'sim' replay"):
         load_pairs(experts, lab_session, lab_session)
@@ -259,3 +289,104 @@ def test_helpers(experts, lab_session):
     first = bag.target_t_s[0] - bag.t_start_s
     assert t[0] <= first + 1e-9 and (len(t) == 1 or t[1] > first)  # from the first action on
     assert len(T) == len(t) and t[-1] == pytest.approx(bag.tcp_t_s[-1] - bag.t_start_s)
+
+
+# --- evaluation sessions (s2r evaluate) -------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def expert_eval(experts, tmp_path_factory) -> Path:
+    """A real ``s2r evaluate --policy expert --backend sim`` of expert episode 0 (push_left_red)."""
+    out = tmp_path_factory.mktemp("eval") / "eval_expert"
+    summary = evaluate_policy(
+        "expert", "sim", load_config(), "push_left_red", 1, out, 0, experts_dir=experts
+    )
+    assert [(r.episode_id, r.status, r.stop) for r in summary.results] == [(0, "success", "budget")]
+    return out
+
+
+def test_evaluation_of_the_expert_policy_pairs_by_its_chunks(experts, expert_eval, sim_session):
+    ep = load_expert_set(experts).load(0, with_images=False)
+    bag = read_episode_bag(expert_eval / "bags/episode_000000")
+    # closed loop: the targets are the expert's shifted by the tracking error (a replay check on
+    # them would refuse the session), the chunks are the expert's
+    shift = np.abs(bag.target_T_base_tcp[:, :3] - ep.target_T_base_tcp[:, :3]).max()
+    assert TARGET_TOLERANCE_M < shift < 0.005
+    np.testing.assert_array_equal(bag.chunks, ep.chunks)
+
+    loaded = load_pairs(experts, expert_eval)
+    (p,) = loaded.pairs
+    assert p.episode_id == 0 and p.task == "push_left_red" and p.success
+    np.testing.assert_array_equal(p.sim_T_base_tcp, sim_target_path(ep)[0])
+    t, T = measured_path(bag)
+    np.testing.assert_array_equal(p.real_t_s, t)
+    np.testing.assert_array_equal(p.real_T_base_tcp, T)
+    assert p.placement_error_m == 0.0  # sim places exactly
+    assert any("closed-loop evaluation of the expert policy" in n for n in loaded.notes)
+    assert any("3 expert episode(s) not in the session (not evaluated)" in n for n in loaded.notes)
+    assert loaded.sources["session_kind"] == "evaluate" and loaded.sources["backend"] == "sim"
+
+    # the report: the sim executor tracks the expert's path closely; the evaluation can be its
+    # own baseline (zero difference) or be decomposed against a replay (with a note)
+    r = build_gap_report(experts, expert_eval, expert_eval, GapConfig())
+    assert r.n_pairs == 1 and r.table.success.successes == 1
+    assert r.table.deviation.full.mean < 0.005 and r.table.frechet.full.mean < 0.02
+    assert r.decomposition is not None and r.decomposition.deviation_difference.full.mean == 0.0
+    r = build_gap_report(experts, expert_eval, sim_session, GapConfig())
+    assert r.decomposition is not None and r.decomposition.n_paired == 1
+    assert any("the baseline a replay (open loop)" in n for n in r.notes)
+
+
+def test_evaluation_checked_against_another_expert_set(other_experts, expert_eval):
+    # same id, same task, but the other set's chunks: not an evaluation of these experts
+    with pytest.raises(SessionError) as exc:
+        load_pairs(other_experts, expert_eval)
+    msg = str(exc.value)
+    assert "episode_000000: its chunks differ from those of expert episode 0 in" in msg
+    assert "the evaluation did not run --policy expert on this expert set" in msg
+    assert "evaluation.json says policy: 'expert'" in msg and "\n" not in msg
+
+
+def test_evaluation_of_another_policy_or_stopped_early(experts, tmp_path):
+    other = record_session(
+        tmp_path / "other", experts, kind="evaluate", ids=[0], backend="sim", chunk_shift=0.002
+    )
+    with pytest.raises(SessionError, match=r"chunks differ .* by up to 0\.002: the evaluation did"):
+        load_pairs(experts, other)
+    # a trial stopped after 3 chunks, one stopped before its first: listed, counted as failures
+    run = record_session(
+        tmp_path / "early",
+        experts,
+        kind="evaluate",
+        statuses={1: "failure", 2: "failure", 3: "failure"},
+        chunks_run={2: 3, 3: 0},
+        reason="chunk 3: action 0 field dy is not finite",
+    )
+    loaded = load_pairs(experts, run)
+    assert [p.episode_id for p in loaded.pairs] == [0, 1]
+    reasons = {x.episode_id: (x.reason, x.success) for x in loaded.excluded}
+    assert "3 of the expert's 8 chunks executed (the trial stopped early: chunk 3" in reasons[2][0]
+    assert "no chunk executed (/action_chunk is empty" in reasons[3][0]
+    assert reasons[2][1] is False and reasons[3][1] is False
+    r = build_gap_report(experts, run)
+    assert (r.table.success.successes, r.table.success.n) == (1, 4)
+    with pytest.raises(SessionError, match="episode 2: .*3 of the expert's 8 chunks"):
+        load_pairs(experts, run, strict=True)
+
+
+def test_evaluation_without_an_expert_set_has_no_sim_path(experts, lab_session, tmp_path):
+    ev = record_session(tmp_path / "eval", experts, kind="evaluate", backend="sim",
+                        ids=[0], with_expert_set=False)  # fmt: skip
+    (ev / "evaluation.json").write_text(
+        json.dumps({"format": "s2r-evaluation", "policy": "scripted"})
+    )
+    with pytest.raises(SessionError) as exc:
+        load_pairs(experts, ev)
+    assert str(exc.value) == (
+        f"{ev}: an evaluation of policy 'scripted' on sampled scenes, without an expert set: it "
+        "has no sim path to compare with; --session must be a replay (s2r replay) or an "
+        "evaluation run with --policy expert, and --experts the expert set that evaluation used "
+        "(s2r evaluate --policy expert --experts DIR)"
+    )
+    with pytest.raises(SessionError, match="--baseline must be a replay"):
+        load_pairs(experts, lab_session, ev)

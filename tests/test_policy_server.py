@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from websockets.sync.client import connect
 
-from s2r_cli.errors import PolicyError
+from s2r_cli.errors import PolicyConnectionError, PolicyError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext, Policy
 from s2r_cli.policy.client import WebsocketPolicy
@@ -193,8 +193,9 @@ def test_client_raises_error_replies_as_policy_errors(server: PolicyServer) -> N
             PolicyError, match=rf"policy server at {server.uri}: .*RuntimeError: policy bug"
         ):
             client.infer(_obs(prompt="explode"))
-        with pytest.raises(PolicyError, match="unknown key"):
+        with pytest.raises(PolicyError, match="unknown key") as info:
             client.infer({**_obs(), "extra": 1})
+        assert not isinstance(info.value, PolicyConnectionError)  # the server answered
         assert client.infer(_obs())["actions"].shape == (8, 8)
 
 
@@ -203,7 +204,7 @@ def test_client_reconnects_after_server_restart(policy: CountingPolicy) -> None:
     port = srv.port
     client = WebsocketPolicy(srv.uri)
     srv.stop()
-    with pytest.raises(PolicyError, match=f"127.0.0.1:{port}"):
+    with pytest.raises(PolicyConnectionError, match=f"policy server at ws://127.0.0.1:{port}"):
         client.infer(_obs())
     with PolicyServer(policy, port=port):
         assert client.infer(_obs())["actions"].shape == (8, 8)
@@ -218,7 +219,7 @@ def _free_port() -> int:
 
 def test_unreachable_server_names_the_address() -> None:
     uri = f"ws://127.0.0.1:{_free_port()}"
-    with pytest.raises(PolicyError, match=rf"policy server at {uri} does not answer"):
+    with pytest.raises(PolicyConnectionError, match=rf"policy server at {uri} does not answer"):
         make_policy(uri)
 
 
@@ -228,7 +229,7 @@ def test_silent_server_times_out_naming_the_address() -> None:
         listener.bind(("127.0.0.1", 0))
         listener.listen(1)
         uri = f"ws://127.0.0.1:{listener.getsockname()[1]}"
-        with pytest.raises(PolicyError, match=rf"policy server at {uri} does not answer"):
+        with pytest.raises(PolicyConnectionError, match=rf"policy server at {uri} does not answer"):
             WebsocketPolicy(uri, open_timeout_s=0.5)
 
 

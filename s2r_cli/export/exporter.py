@@ -108,10 +108,18 @@ def export_lerobot(
     todo: list[SourceEpisode] = []
     done_ids = exported_source_ids(out) if out.exists() else frozenset()
     for e in entries:
+        why = f"{e.status}" + (f": {e.reason}" if e.reason else "")
         if e.source_id in done_ids:
             skipped.append(SkippedEpisode(e.episode_id, e.source_id, "already exported"))
+        elif e.frames == 0:  # a zero-frame episode (LeRobot has no empty episodes)
+            skipped.append(
+                SkippedEpisode(
+                    e.episode_id,
+                    e.source_id,
+                    f"{why}; 0 frames: it stopped before its first action, nothing to export",
+                )
+            )
         elif e.status != "success" and not (include_failures and e.exportable_failure):
-            why = f"{e.status}" + (f": {e.reason}" if e.reason else "")
             hint = " (--include-failures keeps it)" if e.exportable_failure else " (never exported)"
             skipped.append(SkippedEpisode(e.episode_id, e.source_id, why + hint))
         else:

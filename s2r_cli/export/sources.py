@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
+import yaml
 
 from s2r_cli.errors import BagError, ExportError
 from s2r_cli.export.config import ExportConfig
@@ -44,6 +45,9 @@ class SourceEpisode:
     reason: str | None = None
     #: Exported with ``include_failures`` when not a success (False: never, e.g. aborted).
     exportable_failure: bool = True
+    #: Frames (actions started) when known before loading, else ``None``. ``0``: a trial stopped
+    #: before its first action (a complete bag without ``/target_pose``): nothing to export.
+    frames: int | None = None
 
 
 class Source(Protocol):
@@ -84,6 +88,21 @@ def _camera_name(config: ExportConfig, source_config: Any) -> str:
     return str(name) if str(name).replace("_", "").isalnum() else DEFAULT_CAMERA
 
 
+def _started_actions(bag: Path) -> int | None:
+    """Actions started in the bag folder ``bag`` (its ``/target_pose`` messages), from the
+    message counts rosbag2 keeps in ``metadata.yaml``, without reading the recording. ``None``
+    if the metadata does not tell (unreadable, topic not registered): loading the bag reports
+    what is wrong."""
+    try:
+        info = yaml.safe_load((bag / "metadata.yaml").read_text(encoding="utf-8"))
+        for topic in info["rosbag2_bagfile_information"]["topics_with_message_count"]:
+            if topic["topic_metadata"]["name"] == tp.TARGET_POSE:
+                return int(topic["message_count"])
+    except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+        return None
+    return None
+
+
 def _asof(stamps: np.ndarray, ts: np.ndarray, max_staleness_s: float, topic: str) -> np.ndarray:
     from s2r_cli.recording.reader import asof_indices
 
@@ -116,6 +135,13 @@ class SessionSource:
             reason = e.reason or None
             if e.bag is None:
                 reason = "no bag recorded" + (f" ({reason})" if reason else "")
+            # A failure may have stopped before its first action (an evaluation trial whose
+            # first chunk was refused): its bag is complete but holds no frame.
+            frames = (
+                _started_actions(self.path / e.bag)
+                if e.status == "failure" and e.bag is not None
+                else None
+            )
             self._entries.append(
                 SourceEpisode(
                     e.episode_id,
@@ -125,6 +151,7 @@ class SessionSource:
                     reason,
                     # An aborted episode is an incomplete recording: never a demonstration.
                     exportable_failure=e.status == "failure" and e.bag is not None,
+                    frames=frames,
                 )
             )
             self._instructions[source_id] = e.instruction

@@ -1,4 +1,4 @@
-"""(sim, real) pairs from disk: an expert set (docs/FORMATS.md) and a replay session.
+"""(sim, real) pairs from disk: an expert set (docs/FORMATS.md) and a replay or evaluation session.
 
 Matching is by episode id. For each session episode with a label (``success`` / ``failure``)
 and a bag: the sim target path is the expert's start pose followed by its ``chunk2traj`` targets
@@ -7,15 +7,31 @@ and a bag: the sim target path is the expert's start pose followed by its ``chun
 ``/target_pose`` stamp) to the end. Pushed-cube positions come from the expert's object
 trajectory and the bag's ``/s2r/objects`` (lab/sim only).
 
-Wrong input is one :class:`~s2r_cli.errors.S2RError` line: a session that is not a replay, holds
-no bag, or was replayed from another expert set (same id, different task or targets); a baseline
-that is not a ``sim`` replay. An episode that cannot be compared (unreadable bag, no ``/tcp_pose``,
-aborted) is listed in the report as excluded, unless ``strict``; if none can be compared, the
-first reasons are raised.
+Sessions of two kinds hold a real execution of the expert's chunks:
+
+* ``replay`` (``s2r replay``): the expert's targets are sent unchanged, so the bag's
+  ``/target_pose`` must equal them (within :data:`TARGET_TOLERANCE_M`);
+* ``evaluate`` of the ``expert`` policy (``s2r evaluate --policy expert --experts DIR``, episode
+  ids = expert ids): the closed loop starts every chunk from the *measured* pose, so the targets
+  are the expert's shifted by the tracking error at each chunk start and cannot identify the
+  episode; the recorded ``/action_chunk`` must equal the expert's chunks instead (within
+  :data:`CHUNK_TOLERANCE`). The sim path stays the expert's open-loop target path. A trial that
+  stopped before its last chunk is excluded (its path is a prefix).
+
+An evaluation without an expert set (sampled scenes: ``scripted``, ``lerobot:``, ``ws://``
+policies) has no sim path to compare with and is refused; so is an evaluation on an expert
+set's scenes whose chunks are not the expert's (another policy).
+
+Wrong input is one :class:`~s2r_cli.errors.S2RError` line: a session of neither kind, one that
+holds no bag, or was recorded from another expert set (same id, different task, targets or
+chunks); a baseline that was not recorded on ``sim``. An episode that cannot be compared
+(unreadable bag, no ``/tcp_pose``, aborted, stopped early) is listed in the report as excluded,
+unless ``strict``; if none can be compared, the first reasons are raised.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +52,14 @@ F64 = NDArray[np.float64]
 #: A session's /target_pose and the expert's targets must agree to this (metres): the replay
 #: sends the expert's targets unchanged, so anything larger means another expert set.
 TARGET_TOLERANCE_M = 1e-6
+
+#: An evaluation of the expert policy records the expert's chunks unchanged (float64 in the
+#: bag): anything larger than this means another policy or another expert set.
+CHUNK_TOLERANCE = 1e-9
+
+#: Written next to session.json by ``s2r evaluate`` (docs/FORMATS.md, "Evaluation"); read here
+#: only to name the policy in messages.
+EVALUATION_FILE = "evaluation.json"
 
 ProgressFn = Callable[[int, int, str], None]
 
@@ -87,12 +111,33 @@ def target_object(task: str, object_names: tuple[str, ...]) -> int | None:
     return None
 
 
+def _evaluation_policy(session: Session) -> str | None:
+    """The policy of an evaluation session (``evaluation.json``), or ``None`` if unreadable."""
+    try:
+        doc = json.loads((session.path / EVALUATION_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    policy = doc.get("policy") if isinstance(doc, dict) else None
+    return policy if isinstance(policy, str) else None
+
+
 def _open_session(path: Path, what: str) -> Session:
     session = Session.open(path)
-    if session.info.kind != "replay":
+    kind = session.info.kind
+    if kind == "evaluate" and session.info.experts is None:
+        policy = _evaluation_policy(session)
         raise SessionError(
-            f"{path}: a '{session.info.kind}' session; {what} must be a replay of an expert set "
-            "(s2r replay), the gap is measured on replayed experts"
+            f"{path}: an evaluation"
+            + (f" of policy {policy!r}" if policy else "")
+            + " on sampled scenes, without an expert set: it has no sim path to compare with; "
+            f"{what} must be a replay (s2r replay) or an evaluation run with --policy expert, "
+            "and --experts the expert set that evaluation used (s2r evaluate --policy expert "
+            "--experts DIR)"
+        )
+    if kind not in ("replay", "evaluate"):
+        raise SessionError(
+            f"{path}: a {kind!r} session; {what} must be a replay of an expert set "
+            "(s2r replay) or an evaluation of --policy expert on it (s2r evaluate)"
         )
     if not session.entries:
         raise SessionError(f"{path}: session holds no episodes (nothing was recorded)")
@@ -131,6 +176,56 @@ def _check_targets(
         )
 
 
+def _not_expert(session: Session) -> str:
+    source = f"session.json says experts: {session.info.experts}"
+    policy = _evaluation_policy(session)
+    if policy is not None:
+        source += f", evaluation.json says policy: {policy!r}"
+    return (
+        f"the evaluation did not run --policy expert on this expert set ({source}); "
+        "gap-report compares the expert's sim path with a real execution of its chunks"
+    )
+
+
+def _check_chunks(
+    session: Session, experts: ExpertSet, bag: BagEpisode, ep: ExpertEpisode, reason: str
+) -> None:
+    """An evaluation's episode is the expert's if it executed the expert's chunks."""
+    got, want = bag.chunks, ep.chunks
+    if len(got) == 0:
+        raise _Skip(
+            f"{bag.path}: no chunk executed ({tp.ACTION_CHUNK} is empty: the trial stopped before "
+            f"its first action: {reason or 'no reason given'})"
+        )
+    if got.shape[1:] != want.shape[1:]:
+        raise SessionError(
+            f"{bag.path}: chunks of {got.shape[1]} actions, expert episode {ep.episode_id} in "
+            f"{experts.root} has chunks of {want.shape[1]}: {_not_expert(session)}"
+        )
+    n = min(len(got), len(want))
+    err = float(np.max(np.abs(got[:n] - want[:n])))
+    if not err <= CHUNK_TOLERANCE:  # NaN included
+        raise SessionError(
+            f"{bag.path}: its chunks differ from those of expert episode {ep.episode_id} in "
+            f"{experts.root} by up to {err:.3g}: {_not_expert(session)}"
+        )
+    if len(got) != len(want):
+        raise _Skip(
+            f"{bag.path}: {len(got)} of the expert's {len(want)} chunks executed (the trial "
+            f"stopped early: {reason or 'no reason given'}); the comparison needs the whole episode"
+        )
+
+
+def _check_identity(
+    session: Session, experts: ExpertSet, bag: BagEpisode, ep: ExpertEpisode, entry: EpisodeEntry
+) -> None:
+    """The bag executed expert episode ``ep``: by its targets (replay) or chunks (evaluation)."""
+    if session.info.kind == "evaluate":
+        _check_chunks(session, experts, bag, ep, entry.reason)
+    else:
+        _check_targets(session, experts, bag, ep)
+
+
 def _read(session: Session, entry: EpisodeEntry) -> BagEpisode:
     if entry.bag is None:
         raise _Skip(f"no bag recorded ({entry.status}: {entry.reason or 'no reason given'})")
@@ -166,7 +261,7 @@ def load_pairs(
         baseline = _open_session(Path(baseline_dir), "--baseline")
         if baseline.info.backend != "sim":
             raise InputError(
-                f"--baseline {baseline_dir}: replayed on {baseline.info.backend!r}; the baseline must be a "
+                f"--baseline {baseline_dir}: recorded on {baseline.info.backend!r}; the baseline must be a "
                 "'sim' replay of the same experts (s2r replay --backend sim), the controller's tracking alone"
             )
     entries = session.entries
@@ -180,17 +275,34 @@ def load_pairs(
             + ": wrong --experts?"
         )
     notes: list[str] = []
+    evaluation = session.info.kind == "evaluate"
+    if evaluation:
+        notes.append(
+            "the session is a closed-loop evaluation of the expert policy: each chunk started from "
+            "the measured pose (its targets are the expert's shifted by the tracking error there); "
+            "the sim path is the expert's open-loop target path, episodes are checked by their chunks"
+        )
     if (
         session.info.experts is not None
         and Path(session.info.experts) != Path(experts_dir).resolve()
     ):
         notes.append(
             f"session.json names the expert set {session.info.experts}, compared with {experts_dir}: "
-            "episodes matched by id and checked by task and targets"
+            "episodes matched by id and checked by task and "
+            + ("chunks" if evaluation else "targets")
+        )
+    if baseline is not None and baseline.info.kind != session.info.kind:
+        loop = {"evaluate": "an evaluation (closed loop)", "replay": "a replay (open loop)"}
+        notes.append(
+            f"the session is {loop[session.info.kind]}, the baseline {loop[baseline.info.kind]}: "
+            "the decomposition compares the tracking of different loops"
         )
     not_replayed = sorted(expert_ids - set(entries))
     if not_replayed:
-        notes.append(f"{len(not_replayed)} expert episode(s) not in the session (not replayed)")
+        notes.append(
+            f"{len(not_replayed)} expert episode(s) not in the session "
+            + ("(not evaluated)" if evaluation else "(not replayed)")
+        )
 
     pairs: list[PairInput] = []
     excluded: list[ExcludedEpisode] = []
@@ -212,7 +324,7 @@ def load_pairs(
             if not labelled:
                 raise _Skip(f"{entry.status}: {entry.reason or 'no reason given'}")
             bag = _read(session, entry)
-            _check_targets(session, experts, bag, ep)
+            _check_identity(session, experts, bag, ep, entry)
             t_s, T = measured_path(bag)
             sim, chunk = sim_target_path(ep)
             obj = target_object(ep.task, ep.object_names)
@@ -223,7 +335,7 @@ def load_pairs(
                 if b_entry is not None and b_entry.status in ("success", "failure") and b_entry.bag:
                     try:
                         b_bag = _read(baseline, b_entry)
-                        _check_targets(baseline, experts, b_bag, ep)
+                        _check_identity(baseline, experts, b_bag, ep, b_entry)
                         b_t, b_T = measured_path(b_bag)
                         b_success = b_entry.status == "success"
                     except _Skip as skip:
@@ -280,6 +392,7 @@ def load_pairs(
         "experts": str(experts_dir),
         "session": str(session_dir),
         "baseline": None if baseline_dir is None else str(baseline_dir),
+        "session_kind": session.info.kind,
         "backend": session.info.backend,
         "executor": session.info.executor,
     }

@@ -1,8 +1,10 @@
 """``ws://HOST:PORT``: a policy served by ``s2r serve-policy`` (or an openpi-style server).
 
 The client checks each observation before sending it (a bad key fails here, naming the key,
-without a round trip), turns every transport failure into a :class:`PolicyError` naming the
-server's address, and reconnects on the next call after a connection was lost.
+without a round trip), turns every transport failure (refused, dropped, timed out) into a
+:class:`~s2r_cli.errors.PolicyConnectionError` naming the server's address — what the server
+*says* (an error reply, invalid metadata) is a plain :class:`~s2r_cli.errors.PolicyError` —
+and reconnects on the next call after a connection was lost.
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ from typing import Any
 from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
 from websockets.sync.client import ClientConnection, connect
 
-from s2r_cli.errors import PolicyError
+from s2r_cli.errors import PolicyConnectionError, PolicyError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext
 
@@ -57,14 +59,14 @@ class WebsocketPolicy:
                 f"policy server address {self.uri!r} is not a ws:// URI: {exc}"
             ) from exc
         except (OSError, TimeoutError, InvalidHandshake) as exc:
-            raise PolicyError(
+            raise PolicyConnectionError(
                 f"policy server at {self.uri} does not answer: {_reason(exc)}"
             ) from exc
         try:
             raw = ws.recv(timeout=self._open_timeout_s)
         except (TimeoutError, ConnectionClosed) as exc:
             ws.close()
-            raise PolicyError(
+            raise PolicyConnectionError(
                 f"policy server at {self.uri} sent no metadata within {self._open_timeout_s:g} s: {_reason(exc)}"
             ) from exc
         try:
@@ -101,12 +103,12 @@ class WebsocketPolicy:
             raw = ws.recv(timeout=timeout_s)
         except TimeoutError as exc:
             self._drop()  # a late reply would be taken for the next one
-            raise PolicyError(
+            raise PolicyConnectionError(
                 f"policy server at {self.uri} did not reply within {timeout_s:g} s"
             ) from exc
-        except ConnectionClosed as exc:
+        except (ConnectionClosed, OSError) as exc:  # OSError: e.g. a reset socket on send
             self._drop()
-            raise PolicyError(
+            raise PolicyConnectionError(
                 f"policy server at {self.uri} closed the connection: {_reason(exc)}"
             ) from exc
         if isinstance(raw, str):  # openpi servers send a traceback as text before closing

@@ -1,0 +1,139 @@
+"""``s2r export-lerobot`` through the CLI: a sim replay session and an expert set made with
+``--images`` become datasets that load with LeRobot; each bad input is one red line, exit 1."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from s2r_cli.cli.app import app
+from s2r_cli.expert_set import load_expert_set
+from s2r_cli.recording.reader import read_episode_bag
+
+pytest.importorskip("lerobot", reason="needs the lerobot extra")
+
+runner = CliRunner()
+SMALL_CAMERA = ("--set", "camera.width=64", "--set", "camera.height=64")
+
+
+def run(*args: str):  # type: ignore[no-untyped-def]
+    return runner.invoke(app, list(args), catch_exceptions=False)
+
+
+def error_line(result) -> str:  # type: ignore[no-untyped-def]
+    """The last line of the output: where the one-line error is printed."""
+    assert result.exit_code == 1, result.output
+    assert "Traceback" not in result.output
+    return result.output.rstrip("\n").splitlines()[-1]
+
+
+def export(source: Path, out: Path, repo_id: str, *extra: str):  # type: ignore[no-untyped-def]
+    return run("export-lerobot", str(source), "--out", str(out), "--repo-id", repo_id, *extra)
+
+
+def load_dataset(repo_id: str, root: Path):  # type: ignore[no-untyped-def]
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset(repo_id, root=root, video_backend="pyav")
+
+
+def assert_summary(output: str, episodes: int, frames: int, fps: int) -> None:
+    """The closing summary: episodes, frames, duration, size on disk, how to load it."""
+    rows = {
+        cells[0]: cells[1:]
+        for line in output.splitlines()
+        if line.startswith("│") and (cells := [c.strip() for c in line.strip("│").split("│")])
+    }
+    assert rows["episodes"] == [str(episodes), str(episodes)]  # this run, dataset total
+    assert rows["frames"] == [str(frames), str(frames)]
+    assert rows["duration"][0] == f"{frames / fps:.1f} s at {fps} fps"
+    assert rows["size on disk"][1].endswith(" MB") and rows["skipped"][0] == "0"
+    assert "load it with: LeRobotDataset(" in output and "video_backend='pyav'" in output
+
+
+def test_sim_replay_session_exports_a_dataset_that_loads(expert_set: Path, tmp_path: Path) -> None:
+    session = tmp_path / "runs" / "sim"
+    made = run(
+        "replay", "--experts", str(expert_set), "--backend", "sim", "--out", str(session),
+        "--episodes", "0", *SMALL_CAMERA,
+    )  # fmt: skip
+    assert made.exit_code == 0, made.output
+    out = tmp_path / "datasets" / "sim_replay"
+    result = export(session, out, "local/sim_replay")
+    assert result.exit_code == 0, result.output
+    ds = load_dataset("local/sim_replay", out)
+    assert (ds.num_episodes, ds.num_frames, ds.meta.robot_type) == (1, 64, "fr3")
+    assert_summary(result.output, episodes=1, frames=64, fps=ds.fps)
+    bag = read_episode_bag(session / "bags" / "episode_000000")
+    first, last = ds[0], ds[63]
+    assert first["task"] == "push the red cube to the left"
+    assert tuple(first["observation.images.front"].shape) == (3, 64, 64)  # the video decodes
+    np.testing.assert_array_equal(last["action"].numpy(), bag.chunks[-1, -1].astype(np.float32))
+
+
+def test_expert_set_with_images_exports_a_dataset_that_loads(tmp_path: Path) -> None:
+    experts = tmp_path / "experts_img"
+    made = run(
+        "generate-experts", "--out", str(experts), "-n", "1", "--tasks", "push_right_blue",
+        "--images", *SMALL_CAMERA,
+    )  # fmt: skip
+    assert made.exit_code == 0, made.output
+    out = tmp_path / "datasets" / "sim"
+    result = export(experts, out, "local/sim")
+    assert result.exit_code == 0, result.output
+    ds = load_dataset("local/sim", out)
+    assert (ds.num_episodes, ds.num_frames) == (1, 64)
+    assert_summary(result.output, episodes=1, frames=64, fps=ds.fps)
+    es = load_expert_set(experts)
+    ep = es.load(es.episode_ids[0], with_images=False)
+    item = ds[10]
+    assert item["task"] == ep.instruction
+    np.testing.assert_array_equal(item["action"].numpy(), ep.chunks[1, 2].astype(np.float32))
+    assert tuple(item["observation.images.front"].shape) == (3, 64, 64)
+
+
+def test_source_that_is_neither_a_session_nor_an_expert_set(tmp_path: Path) -> None:
+    junk = tmp_path / "junk"
+    junk.mkdir()
+    (junk / "notes.txt").write_text("mine")
+    assert error_line(export(junk, tmp_path / "out", "local/x")) == (
+        f"error: {junk}: is neither a session nor an expert set: expected session.json (a folder "
+        "from s2r replay / s2r evaluate) or manifest.json (a folder from s2r generate-experts "
+        "--images)"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_expert_set_without_images(expert_set: Path, tmp_path: Path) -> None:
+    assert error_line(export(expert_set, tmp_path / "out", "local/x")) == (
+        f"error: {expert_set}: expert set has no camera images; regenerate it with "
+        "s2r generate-experts --images"
+    )
+    assert not (tmp_path / "out").exists()
+
+
+def test_existing_output_without_resume(expert_set: Path, tmp_path: Path) -> None:
+    out = tmp_path / "datasets" / "taken"
+    out.mkdir(parents=True)
+    (out / "keep.txt").write_text("mine")
+    assert error_line(export(expert_set, out, "local/taken")) == (
+        f"error: {out}: output exists; pass --resume to append to it, or choose another --out"
+    )
+    assert [p.name for p in out.iterdir()] == ["keep.txt"]  # untouched
+
+
+@pytest.mark.parametrize(
+    ("size", "message"),
+    [
+        ("big", "--image-size 'big': expected HxW (e.g. 224x224) or one integer"),
+        ("8x8", "--image-size '8x8': expected at least 16 pixels per side"),
+        ("224x", "--image-size '224x': expected HxW (e.g. 224x224) or one integer"),
+    ],
+)
+def test_bad_image_size(expert_set: Path, tmp_path: Path, size: str, message: str) -> None:
+    result = export(expert_set, tmp_path / "out", "local/x", "--image-size", size)
+    assert error_line(result) == f"error: {message}"
+    assert not (tmp_path / "out").exists()

@@ -3,6 +3,8 @@ and exit code 1 here, in :class:`S2RGroup`, and nowhere else."""
 
 from __future__ import annotations
 
+import signal
+
 import typer
 from typer.core import TyperGroup
 
@@ -78,4 +80,7 @@ _register()
 
 
 def main() -> None:
+    # A shell starts background jobs with SIGINT ignored, and Python then installs no
+    # KeyboardInterrupt handler: Ctrl-C / SIGINT must still stop motions and close bags cleanly.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     app()

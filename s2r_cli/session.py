@@ -20,15 +20,16 @@ import shutil
 import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, fields
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Literal
 
 import numpy as np
 
+from s2r_cli import __version__
 from s2r_cli.atomic import write_text_atomic
 from s2r_cli.errors import SessionError, choices
+from s2r_cli.jsonable import json_default
 from s2r_cli.recording.paths import aborted_path
 
 FORMAT = "s2r-session"
@@ -81,29 +82,10 @@ class SessionInfo:
     s2r_version: str
 
 
-def _s2r_version() -> str:
-    try:
-        return version("s2r")
-    except PackageNotFoundError:  # pragma: no cover
-        return "unknown"
-
-
-def _json_default(obj: object) -> object:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, MappingProxyType):
-        return dict(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
-
-
 def _jsonable(value: Any, what: str) -> Any:
     """A plain-JSON copy of ``value`` (numpy converted); refuses NaN/inf and other objects."""
     try:
-        return json.loads(json.dumps(value, default=_json_default, allow_nan=False))
+        return json.loads(json.dumps(value, default=json_default, allow_nan=False))
     except (TypeError, ValueError) as err:
         raise SessionError(f"{what}: not JSON serialisable: {err}") from err
 
@@ -154,7 +136,7 @@ class Session:
             backend=str(backend),
             executor=str(executor),
             config=MappingProxyType(_jsonable(dict(config), f"{path / INDEX_NAME}: config")),
-            s2r_version=_s2r_version(),
+            s2r_version=__version__,
         )
         index = path / INDEX_NAME
         if index.exists():
@@ -344,7 +326,7 @@ class Session:
             "config": dict(self.info.config),
             "episodes": [_entry_doc(e) for _, e in sorted(self._entries.items())],
         }
-        text = json.dumps(doc, indent=2, default=_json_default, allow_nan=False) + "\n"
+        text = json.dumps(doc, indent=2, default=json_default, allow_nan=False) + "\n"
         try:
             write_text_atomic(self.index_path, text)
         except OSError as err:

@@ -40,6 +40,13 @@ SetOpt = Annotated[
     ),
 ]
 
+RobotIpOpt = Annotated[
+    str | None, typer.Option("--robot-ip", help="FR3 FCI address (fr3 backend).")
+]
+CameraOpt = Annotated[
+    str | None, typer.Option("--camera", help="OpenCV camera index or path (fr3 backend).")
+]
+
 
 def build_config(config: Path | None, overrides: list[str] | None) -> Config:
     return load_config(config, tuple(overrides or ()))

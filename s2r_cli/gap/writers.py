@@ -12,13 +12,13 @@ import json
 import math
 from collections.abc import Mapping
 from enum import Enum
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, NamedTuple
 
 import numpy as np
 import pandas as pd
 
+from s2r_cli import __version__
 from s2r_cli.errors import InputError
 from s2r_cli.gap import figures as figs
 from s2r_cli.gap.render import (
@@ -46,13 +46,6 @@ class ReportFiles(NamedTuple):
     csv: Path
     markdown: Path
     figures: dict[str, Path]
-
-
-def _s2r_version() -> str:
-    try:
-        return version("s2r")
-    except PackageNotFoundError:  # pragma: no cover
-        return "unknown"
 
 
 def to_jsonable(obj: Any) -> Any:
@@ -86,7 +79,7 @@ def to_jsonable(obj: Any) -> Any:
 
 def report_dict(report: GapReport) -> dict[str, Any]:
     """The JSON document of ``report``."""
-    doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "s2r_version": _s2r_version()}
+    doc = {"format": FORMAT, "format_version": FORMAT_VERSION, "s2r_version": __version__}
     doc.update(to_jsonable(report))
     doc["table_cm"] = {
         "header": ["Metric", *(p.value for p in PHASES)],

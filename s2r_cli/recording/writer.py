@@ -35,7 +35,6 @@ import os
 import shutil
 import threading
 from collections.abc import Mapping, Sequence
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Literal, Self
@@ -46,9 +45,11 @@ from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 
+from s2r_cli import __version__
 from s2r_cli.atomic import deferred_sigint, fsync_dir
 from s2r_cli.backends.base import RobotState
 from s2r_cli.errors import BagError
+from s2r_cli.jsonable import json_default
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.cdr import CdrEncoder, stamp_ns, typestore
 from s2r_cli.recording.paths import PARTIAL_MARK, aborted_path, partial_root
@@ -81,23 +82,6 @@ def _yield_gil() -> None:
 
 
 _sched_yield = getattr(os, "sched_yield", lambda: None)
-
-
-def _s2r_version() -> str:
-    try:
-        return version("s2r")
-    except PackageNotFoundError:  # pragma: no cover - running from a source tree
-        return "unknown"
-
-
-def _json_default(obj: object) -> object:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
 def _vector(a: ArrayLike, n: int, what: str) -> NDArray[np.float64]:
@@ -170,13 +154,13 @@ class EpisodeRecorder:
         full = {
             "format": tp.EPISODE_FORMAT,
             "format_version": tp.EPISODE_FORMAT_VERSION,
-            "s2r_version": _s2r_version(),
+            "s2r_version": __version__,
             "t_start_s": float(t_start_s),
             "object_names": list(self.object_names),
             **dict(metadata),
         }
         try:
-            self._metadata_json = json.dumps(full, default=_json_default, allow_nan=False)
+            self._metadata_json = json.dumps(full, default=json_default, allow_nan=False)
         except (TypeError, ValueError) as err:
             raise ValueError(f"episode metadata: not JSON serialisable: {err}") from err
         self.metadata: dict[str, Any] = json.loads(self._metadata_json)

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from s2r_cli.backends.factory import BackendOptions, open_backend
-from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console
+from s2r_cli.cli.common import CameraOpt, ConfigOpt, RobotIpOpt, SetOpt, build_config, console
 from s2r_cli.expert_set import load_expert_set
 from s2r_cli.replay import EpisodeRunner
 
@@ -20,10 +20,8 @@ def calibrate(
     backend: Annotated[
         str, typer.Option("--backend", "-b", help="lab | fr3 (sim works too)")
     ] = "lab",
-    robot_ip: Annotated[str | None, typer.Option(help="FR3 FCI address (fr3 backend).")] = None,
-    camera: Annotated[
-        str | None, typer.Option(help="OpenCV camera index or path (fr3 backend).")
-    ] = None,
+    robot_ip: RobotIpOpt = None,
+    camera: CameraOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:

@@ -10,7 +10,16 @@ import typer
 from rich.table import Table
 
 from s2r_cli.backends.factory import BackendOptions
-from s2r_cli.cli.common import ConfigOpt, EpisodeProgress, SetOpt, build_config, console, progress
+from s2r_cli.cli.common import (
+    CameraOpt,
+    ConfigOpt,
+    EpisodeProgress,
+    RobotIpOpt,
+    SetOpt,
+    build_config,
+    console,
+    progress,
+)
 from s2r_cli.evaluate import EvaluationSummary, TaskSummary, evaluate_policy
 
 
@@ -73,10 +82,8 @@ def evaluate(
             "--resume", help="Accepted for symmetry: a rerun always resumes the session in --out."
         ),
     ] = False,
-    robot_ip: Annotated[str | None, typer.Option(help="FR3 FCI address (fr3 backend).")] = None,
-    camera: Annotated[
-        str | None, typer.Option(help="OpenCV camera index or path (fr3 backend).")
-    ] = None,
+    robot_ip: RobotIpOpt = None,
+    camera: CameraOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:

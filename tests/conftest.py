@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import pytest
@@ -9,6 +10,11 @@ import pytest
 from s2r_cli.config import Config
 from s2r_cli.generate import generate_expert_set
 from s2r_cli.tasks import ALL_TASKS
+
+# A job started in the background by a shell inherits SIGINT *ignored*, and so would every
+# process the tests start (an ignored signal stays ignored across exec). The Ctrl-C tests need
+# the default: installing Python's handler here makes children start with SIG_DFL again.
+signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture(scope="session")

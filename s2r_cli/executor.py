@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from s2r_cli.backends.base import RobotDriver, StateListener
 from s2r_cli.config import ExecutorConfig, SafetyConfig
-from s2r_cli.errors import S2RError, SafetyError
+from s2r_cli.errors import SafetyError
 from s2r_cli.geometry.chunks import TargetChunk
 from s2r_cli.geometry.pose import check_pose, interpolate_unchecked
 from s2r_cli.kinematics import FR3Kinematics
@@ -54,10 +54,6 @@ class Plan:
 
 
 ActionHook = Callable[[ActionPlan], None]
-
-
-class Interrupted(S2RError):
-    """Execution stopped on request (Ctrl-C) between two actions."""
 
 
 class Executor:
@@ -127,15 +123,12 @@ class Executor:
         plan: Plan,
         listener: StateListener | None = None,
         on_action_start: ActionHook | None = None,
-        should_stop: Callable[[], bool] | None = None,
     ) -> None:
         """Send the plan to ``driver``. Actions between two gripper changes form one continuous
         motion (the arm pauses only where the gripper moves, as in the paper);
         ``on_action_start`` runs as the robot starts towards each action's target (the
         recorder logs the target and captures a camera frame there)."""
         for run in _runs(plan.actions):
-            if should_stop is not None and should_stop():
-                raise Interrupted(f"stopped before action {run[0].index}")
             first = run[0]
             if on_action_start is not None:
                 on_action_start(first)
@@ -154,8 +147,6 @@ class Executor:
                 action = starts.get(j)
                 if action is None:
                     return
-                if should_stop is not None and should_stop():
-                    raise Interrupted(f"stopped before action {action.index}")
                 if on_action_start is not None:
                     on_action_start(action)
 

@@ -88,47 +88,23 @@ def test_shards_union_equals_the_full_set(small_set, tmp_path):
 
 def test_resume_and_overwrite(small_set, tmp_path):
     out = tmp_path / "partial"
-    assert (
-        run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out)).exit_code
-        == 0
-    )
-    refused = run("generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out))
+
+    def one_task(*extra: str):
+        return run(
+            "generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out), *extra
+        )
+
+    assert one_task().exit_code == 0
+    refused = one_task()
     assert refused.exit_code == 1
     assert "is not empty; pass --resume" in refused.output
     (out / "episode_000000.npz").write_bytes(b"truncated")  # a corrupt file is regenerated
-    resumed = run(
-        "generate-experts", "-n", "1", "--tasks", "push_left_red", "--out", str(out), "--resume"
-    )
+    resumed = one_task("--resume")
     assert resumed.exit_code == 0, resumed.output
     assert load_episode(out / "episode_000000.npz").success
-    other = run(
-        "generate-experts",
-        "-n",
-        "1",
-        "--tasks",
-        "push_left_red",
-        "--seed",
-        "1",
-        "--out",
-        str(out),
-        "--resume",
-    )
+    other = one_task("--seed", "1", "--resume")
     assert other.exit_code == 1 and "different seed" in other.output
-    assert (
-        run(
-            "generate-experts",
-            "-n",
-            "1",
-            "--tasks",
-            "push_left_red",
-            "--seed",
-            "1",
-            "--out",
-            str(out),
-            "--overwrite",
-        ).exit_code
-        == 0
-    )
+    assert one_task("--seed", "1", "--overwrite").exit_code == 0
 
 
 @pytest.mark.parametrize(

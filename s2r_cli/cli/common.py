@@ -40,6 +40,12 @@ SetOpt = Annotated[
     ),
 ]
 
+SessionResumeOpt = Annotated[
+    bool,
+    typer.Option(
+        "--resume", help="Accepted for symmetry: a rerun always resumes the session in --out."
+    ),
+]
 RobotIpOpt = Annotated[
     str | None, typer.Option("--robot-ip", help="FR3 FCI address (fr3 backend).")
 ]

@@ -15,6 +15,7 @@ from s2r_cli.cli.common import (
     ConfigOpt,
     EpisodeProgress,
     RobotIpOpt,
+    SessionResumeOpt,
     SetOpt,
     build_config,
     console,
@@ -76,12 +77,7 @@ def evaluate(
         str | None,
         typer.Option(help="torch device of a lerobot: policy (cpu, cuda).", show_default=False),
     ] = None,
-    resume: Annotated[
-        bool,
-        typer.Option(
-            "--resume", help="Accepted for symmetry: a rerun always resumes the session in --out."
-        ),
-    ] = False,
+    resume: SessionResumeOpt = False,
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
     config: ConfigOpt = None,

@@ -14,6 +14,7 @@ from s2r_cli.cli.common import (
     ConfigOpt,
     EpisodeProgress,
     RobotIpOpt,
+    SessionResumeOpt,
     SetOpt,
     build_config,
     console,
@@ -40,12 +41,7 @@ def replay(
             help="Check every episode against the safety envelope and print the plan; move nothing.",
         ),
     ] = False,
-    resume: Annotated[
-        bool,
-        typer.Option(
-            "--resume", help="Accepted for symmetry: a rerun always resumes the session in --out."
-        ),
-    ] = False,
+    resume: SessionResumeOpt = False,
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
     config: ConfigOpt = None,

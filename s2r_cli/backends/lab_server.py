@@ -8,10 +8,18 @@ own child is on the other end) for what belongs to the *lab*, not to the robot p
 * ``poses``: ground-truth cube poses from ``sim.data`` (for success labels and recording);
 * ``place``: the lab operator's hands — write a cube's free-joint ``qpos`` (teleport, at rest);
 * ``time`` / ``qpos``: simulation time and the joint state a renderer needs;
-* ``stats``: sim time vs wall time of the loop (the lab is only "real time" when the CPU allows).
+* ``stats``: sim time vs wall time of the loop since start;
+* ``rt_reset`` / ``rt``: start an episode's real-time account / read it
+  (:class:`~s2r_cli.backends.realtime.RealtimeFigures`).
+
+The tick itself is :class:`~s2r_cli.backends.lab_tick.LabTick` (franky-sim's robot without its
+per-tick Python machinery). The loop keeps absolute 1 ms deadlines and watches itself against a
+:class:`~s2r_cli.backends.realtime.RealtimeBound`: when it cannot keep real time during a robot
+motion, it stops the motion as a real FR3's communication-constraints reflex would, and the
+parent learns why through ``rt``.
 
 Rendering is *not* done here: a render thread in this process halves the server's speed through
-the GIL (measured in DESIGN.md); see ``lab_render``.
+the GIL (docs/ARCHITECTURE.md, "The lab"); see ``lab_render``.
 
 World origin = robot base; table top at ``z = 0``; initial joints = the ready pose.
 """
@@ -29,7 +37,7 @@ import time
 import weakref
 import xml.etree.ElementTree as ET
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -43,6 +51,8 @@ from s2r_cli.backends.lab_scene import (
     quat_wxyz_from_xyzw,
     quat_xyzw_from_wxyz,
 )
+from s2r_cli.backends.lab_tick import LabTick
+from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures, RealtimeMeter
 from s2r_cli.config import CameraConfig, SceneConfig
 from s2r_cli.errors import BackendError
 from s2r_cli.geometry.pose import check_pose
@@ -69,6 +79,9 @@ class LabServerOptions:
     the command by ~1 cm per 0.1 m/s and is still travelling when franky reports the motion done);
     this adds ``kv dq_d`` (``dq_d`` from the commanded joint positions), i.e. ``kp (q_d - q) +
     kv (dq_d - dq)``, the structure of the real FR3's joint impedance controller.
+    ``fast_tick``: :class:`LabTick` (default) or franky-sim's own ``run_once`` (the baseline of
+    ``bench/bench_lab.py``). ``realtime``: the bound; ``abort_on_violation``: stop a robot
+    motion that breaks it (off: only record the figures).
     ``joint_kp`` / ``joint_kv``: franky-sim's gains, except joint 7's damping, halved: its PD runs
     explicitly at 1 ms and with ``kv = 200`` the light wrist (~0.08 kg m^2 with armature) is past
     the explicit-damping bound ``kv dt / I < 2``; after a motion it chattered at 500 Hz
@@ -83,6 +96,9 @@ class LabServerOptions:
     request_timeout_s: float = 10.0
     gripper_state_every_n_ticks: int = 1
     velocity_feedforward: bool = True
+    fast_tick: bool = True
+    realtime: RealtimeBound = field(default_factory=RealtimeBound)
+    abort_on_violation: bool = True
     joint_kp: tuple[float, ...] = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
     joint_kv: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 100.0)
 
@@ -103,11 +119,6 @@ class ServerStats:
     late_ticks: int
     resyncs: int
     busy_s: float
-
-    @property
-    def busy_per_tick_s(self) -> float:
-        """Mean compute time of one 1 ms tick (>= 1 ms means the loop cannot keep real time)."""
-        return self.busy_s / self.ticks if self.ticks else float("nan")
 
     @property
     def ratio(self) -> float:
@@ -194,13 +205,24 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
             kp=tuple(options.joint_kp),
             kv=tuple(options.joint_kv),
         )
-        if options.velocity_feedforward:
+        if options.velocity_feedforward and not options.fast_tick:
             _add_velocity_feedforward(robot)
         add_lab_scene(sim.scene, sim.worldbody, scene_cfg, camera_cfg, extras)
         xml = ET.tostring(sim.scene, encoding="unicode")
         server = SimulationServer(sim, hostname_candidates=list(options.hosts))
         server.init()
-        _throttle_gripper_state(server, options.gripper_state_every_n_ticks)
+        if options.fast_tick:
+            tick: LabTick | None = LabTick(
+                sim,
+                server,
+                dq_ff_max=_DQ_MAX if options.velocity_feedforward else None,
+                gripper_every_n=options.gripper_state_every_n_ticks,
+                extra_fds=(conn,),
+            )
+        else:
+            tick = None
+            _throttle_gripper_state(server, options.gripper_state_every_n_ticks)
+        rs = server.robot_servers[0]
         model, data = sim.model, sim.data
         cubes: dict[str, tuple[int, int, int]] = {}
         for cube in scene_cfg.cubes:
@@ -234,12 +256,22 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
     ticks = late = resyncs = 0
     busy_s = 0.0
     sim_t0 = float(data.time)
+    meter = RealtimeMeter(options.realtime)
+    meter.reset(t0)
     try:
         while True:
             t_tick = time.perf_counter()
-            server.run_once(realtime=False)
+            if tick is not None:
+                pipe_ready = bool(tick.run_once())
+            else:
+                server.run_once(realtime=False)
+                pipe_ready = conn.poll()
             ticks += 1
-            while conn.poll():
+            in_motion = rs.current_motion_id > 0
+            new_command = bool(rs._FrankaRobotServer__has_new_command)
+            if meter.tick(t_tick, deadline, in_motion, new_command) and options.abort_on_violation:
+                rs.stop_motion()  # the Move is preempted: franky raises on the client
+            while pipe_ready and conn.poll():
                 try:
                     msg = conn.recv()
                 except EOFError:  # the parent closed its end
@@ -266,6 +298,11 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
                             resyncs,
                             busy_s,
                         )
+                    elif cmd == "rt_reset":
+                        meter.reset(time.perf_counter())
+                        reply = None
+                    elif cmd == "rt":
+                        reply = meter.figures().to_json()
                     else:
                         raise ValueError(f"unknown lab request {cmd!r}")
                     conn.send(("ok", reply))
@@ -419,6 +456,14 @@ class LabServer:
 
     def stats(self) -> ServerStats:
         return ServerStats(*self._request("stats"))
+
+    def realtime_reset(self) -> None:
+        """Start a new real-time account (at an episode's start)."""
+        self._request("rt_reset")
+
+    def realtime(self) -> RealtimeFigures:
+        """The loop's real-time figures since :meth:`realtime_reset`."""
+        return RealtimeFigures.from_json(self._request("rt"))
 
     # -- lifecycle ------------------------------------------------------------------------------
 

@@ -1,0 +1,552 @@
+"""The lab server's 1 kHz tick without franky-sim's per-tick Python machinery.
+
+franky-sim 1.0.4 runs its robot in Python: every 1 ms tick it polls six non-blocking sockets
+through exceptions, evaluates ~17 "tracked state components" (closures, finite-difference
+trackers), runs Pinocchio's ``computeAllTerms`` for a PD law, builds two frozen dataclasses of
+~60 tuples and packs them with ~45 ``struct.pack`` calls. That is ~0.8-0.9 ms of every 1 ms tick
+on this machine while idle: the lab fell behind real time during ordinary motions (sim/wall
+0.84), see ``docs/ARCHITECTURE.md``.
+
+:class:`LabTick` keeps franky-sim for everything that is rare and protocol-shaped (TCP commands:
+connect, move, stop, gripper commands, UDP "motion finished"), and replaces the per-tick path:
+
+* **I/O**: one ``select`` over the sockets that exist (and the parent's control pipe) instead of
+  an exception per socket per tick; a TCP socket is read only when readable (and for a short
+  window after, since franky-sim parses one message per call).
+* **Control**: franky-sim's joint PD law ``kp (q_d - q) - kv dq + C(q, dq) dq`` with its two
+  torque clips, plus s2r's velocity feed-forward ``kv dq_d`` (see ``lab_server``), with one
+  ``nonLinearEffects`` and one ``computeGeneralizedGravity`` call instead of ``computeAllTerms``.
+  Cartesian position targets go through franky-sim's own 5-step damped least-squares IK.
+* **State**: the same fields with the same filters (exponential finite differences, alpha 0.95)
+  as franky-sim's tracked components, kept in preallocated arrays, including its quirks: the
+  reported ``O_T_EE`` is FK(``q_d``) (its Pinocchio frame placement is aliased), ``ddq_d`` is the
+  filtered derivative of the *measured* ``dq``.
+* **Packets**: one preallocated float32 buffer in franky-sim's wire layout; each tick writes
+  the dynamic fields and sends the buffer with one ``sendto``.
+
+``tests/test_lab_tick.py`` runs franky-sim's own tick and this one side by side on identical
+command sequences and compares the state packets field by field.
+
+Only the motion modes s2r uses are accelerated: joint position, Cartesian position and idle.
+A velocity or torque motion is refused (the motion is stopped, franky raises on the client).
+"""
+
+from __future__ import annotations
+
+import select
+import struct
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+F64 = np.ndarray
+
+#: The robot state's float32 fields in franky-sim's wire order (``FrankaRobotState.pack_state``).
+STATE_FLOATS: tuple[tuple[str, int], ...] = (
+    ("O_T_EE", 16), ("O_T_EE_d", 16), ("F_T_EE", 16), ("EE_T_K", 16), ("F_T_NE", 16),
+    ("NE_T_EE", 16), ("m_ee", 1), ("I_ee", 9), ("F_x_Cee", 3), ("m_load", 1), ("I_load", 9),
+    ("F_x_Cload", 3), ("elbow", 2), ("elbow_d", 2), ("tau_J", 7), ("tau_J_d", 7),
+    ("dtau_J", 7), ("q", 7), ("q_d", 7), ("dq", 7), ("dq_d", 7), ("ddq_d", 7),
+    ("joint_contact", 7), ("cartesian_contact", 6), ("joint_collision", 7),
+    ("cartesian_collision", 6), ("tau_ext_hat_filtered", 7), ("O_F_ext_hat_K", 6),
+    ("K_F_ext_hat_K", 6), ("O_dP_EE_d", 6), ("O_ddP_O", 3), ("elbow_c", 2), ("delbow_c", 2),
+    ("ddelbow_c", 2), ("O_T_EE_c", 16), ("O_dP_EE_c", 6), ("O_ddP_EE_c", 6), ("theta", 7),
+    ("dtheta", 7), ("accelerometer_top", 18), ("accelerometer_bottom", 18),
+)  # fmt: skip
+N_FLOATS = sum(n for _, n in STATE_FLOATS)
+#: message id (uint64) + floats + motion generator mode, controller mode (uint8) + 41 errors +
+#: 41 reflex reasons + robot mode (uint8) + control command success rate (float32)
+PACKET_BYTES = 8 + 4 * N_FLOATS + 2 + 41 + 41 + 1 + 4
+_TAIL = 8 + 4 * N_FLOATS  # offset of the mode bytes
+_GRIPPER = struct.Struct("<I dd?H")  # message id, width, max width, is grasping, temperature
+
+_ALPHA = 0.95  # franky-sim's finite-difference filter
+_TCP_WINDOW_TICKS = 50  # keep reading a TCP socket this long after it was readable
+
+
+class _Fd:
+    """franky-sim's ``FiniteDifferenceTracker``: ``d = a d + (1 - a) (v - v_prev) / dt``."""
+
+    __slots__ = ("d", "t", "v")
+
+    def __init__(self, n: int) -> None:
+        self.v: F64 | None = None
+        self.t = 0.0
+        self.d = np.zeros(n)
+
+    def update(self, t: float, v: F64) -> None:
+        """``v`` is kept, not copied: callers pass a fresh array every tick."""
+        if self.v is None:
+            self.d = np.zeros_like(v)
+        else:
+            dt = t - self.t
+            if dt > 1e-6:
+                self.d = _ALPHA * self.d + (1.0 - _ALPHA) * ((v - self.v) / dt)
+            else:
+                self.d = _ALPHA * self.d
+        self.v = v
+        self.t = t
+
+
+class _PoseFd:
+    """franky-sim's ``PoseDerivativeTracker`` (twist of an SE3 sequence, same filter)."""
+
+    __slots__ = ("pose", "t", "twist")
+
+    def __init__(self) -> None:
+        self.pose: Any = None
+        self.t = 0.0
+        self.twist = np.zeros(6)
+
+    def update(self, t: float, pose: Any) -> None:
+        if self.pose is None:
+            self.twist = np.zeros(6)
+        else:
+            dt = t - self.t
+            if dt > 1e-6:
+                v = (pose.translation - self.pose.translation) / dt
+                w = pin.log3(pose.rotation @ self.pose.rotation.T) / dt
+                self.twist = _ALPHA * self.twist + (1.0 - _ALPHA) * np.concatenate([v, w])
+        self.pose = pose.copy()
+        self.t = t
+
+
+def _franka_pose(pose: Any) -> F64:
+    """SE3 -> libfranka's column-major 4x4 as 16 values."""
+    return np.asarray(pose.homogeneous, dtype=np.float64).flatten(order="F")
+
+
+class UnsupportedMotion(RuntimeError):
+    """A motion mode the fast tick does not implement (velocity, torque)."""
+
+
+class LabTick:
+    """One franky-sim robot with gripper, ticked at 1 kHz by :meth:`run_once`.
+
+    Built after ``SimulationServer.init()`` and before its first tick. ``dq_ff_max`` bounds the
+    velocity feed-forward estimate (rad/s per joint); ``None`` disables the feed-forward.
+    ``gripper_every_n``: send the gripper state every n-th tick. ``extra_fds``: further objects
+    with ``fileno()`` to watch (the control pipe); :meth:`run_once` returns those readable.
+    """
+
+    def __init__(
+        self,
+        sim: Any,
+        server: Any,
+        dq_ff_max: F64 | None,
+        gripper_every_n: int = 1,
+        extra_fds: tuple[Any, ...] = (),
+    ) -> None:
+        from franky_sim import constants
+        from franky_sim.franka_robot_protocol import RobotMode
+
+        if len(server.robot_servers) != 1:
+            raise ValueError("LabTick drives exactly one robot")
+        self._sim = sim
+        self._mj = __import__("mujoco")
+        self.rs = server.robot_servers[0]
+        self.gs = self.rs.gripper_server
+        self.robot = self.rs.robot
+        r = self.robot
+        self._qadr = np.asarray(r._qpos_addrs)
+        self._dadr = np.asarray(r._dof_addrs)
+        self._fqadr = np.asarray(r._finger_qpos_addrs)
+        self._fdadr = np.asarray(r._finger_dof_addrs)
+        self._tau_lo = np.asarray(constants.FRANKA_TORQUE_LIMITS_LOW, dtype=np.float64)
+        self._tau_hi = np.asarray(constants.FRANKA_TORQUE_LIMITS_HIGH, dtype=np.float64)
+        self._hand_force_limit = float(constants.FRANKA_HAND_FORCE_LIMIT)
+        self._dq_ff_max = None if dq_ff_max is None else np.asarray(dq_ff_max, dtype=np.float64)
+        self._gripper_every_n = max(1, int(gripper_every_n))
+        self._extra = tuple(extra_fds)
+        self._robot_mode_move = int(RobotMode.kMove)
+        self._robot_mode_idle = int(RobotMode.kIdle)
+        self._modes = self._mode_tables()
+
+        self.t = float(r._BaseRobot__t)  # the robot's clock: += 0.001 per tick, as franky-sim
+        self.prev_t = float(r._BaseRobot__prev_t)
+        self.ticks = 0
+        self._tcp_window = {id(self.rs): 0, id(self.gs): 0}
+        # -- filters (franky-sim's tracked components) --
+        self.fd_dq, self.fd_elbow, self.fd_delbow = _Fd(7), _Fd(2), _Fd(2)
+        self.fd_ddelbow, self.fd_qd, self.fd_dqd = _Fd(2), _Fd(7), _Fd(7)
+        self.fd_tau, self.fd_odp, self.fd_odpc = _Fd(7), _Fd(6), _Fd(6)
+        self.pose_fd = _PoseFd()
+        # -- the velocity feed-forward estimate (lab_server._add_velocity_feedforward) --
+        self._ff_q: F64 | None = None
+        self._ff_n = 0
+        self._ff_dq = np.zeros(7)
+        # -- this tick's explicit values --
+        self._qd_target = np.asarray(r.initial_q, dtype=np.float64)
+        self._qd_obs = True
+        self._elbow_explicit: F64 | None = None
+        self._Oc_explicit: Any = None
+        self._Oc_obs = True
+        self._tau_d = np.zeros(7)
+        self._applied = np.zeros(7)
+        # -- the published state (what :meth:`state_fields` returns) --
+        self._pkt = bytearray(PACKET_BYTES)
+        self._floats = np.frombuffer(self._pkt, dtype="<f4", count=N_FLOATS, offset=8)
+        self._work = np.zeros(N_FLOATS)
+        self._views: dict[str, F64] = {}
+        o = 0
+        for name, n in STATE_FLOATS:
+            self._views[name] = self._work[o : o + n]
+            o += n
+        self.fields: dict[str, F64] = self._views
+        self._gpkt = bytearray(_GRIPPER.size)
+        self.refresh_static()
+        self._install_state_property()
+
+    # -- franky-sim internals (pinned franky-sim==1.0.4; see tests/test_lab_tick.py) ----------
+
+    @property
+    def _pin_model(self) -> Any:
+        return self.robot._BaseRobot__model
+
+    @property
+    def _pin_data(self) -> Any:
+        return self.robot._BaseRobot__data  # replaced by set_load / set_NE_T_EE: never cache
+
+    def _mode_tables(self) -> dict[str, Any]:
+        from franky_sim.franka_robot_protocol import StateControllerMode as C
+        from franky_sim.franka_robot_protocol import StateMotionGeneratorMode as G
+        from franky_sim.franka_robot_server import ControlMode as M
+        from franky_sim.franka_robot_server import ImpedanceControlMode as Imp
+
+        return {
+            "M": M,
+            "gen": {
+                M.POSITION: int(G.kJointPosition),
+                M.VELOCITY: int(G.kJointVelocity),
+                M.CARTESIAN_POSITION: int(G.kCartesianPosition),
+                M.CARTESIAN_VELOCITY: int(G.kCartesianVelocity),
+                M.IDLE: int(G.kIdle),
+                M.TORQUE: int(G.kNone),
+            },
+            "ctrl": {
+                Imp.JOINT_IMPEDANCE: int(C.kJointImpedance),
+                Imp.CARTESIAN_IMPEDANCE: int(C.kCartesianImpedance),
+                Imp.NONE: int(C.kOther),
+            },
+            "ext": int(C.kExternalController),
+        }
+
+    def _install_state_property(self) -> None:
+        """franky-sim's TCP handlers read ``robot.state`` (start/stop motion, StopMove): serve
+        them this tick's values (its own tracked components are no longer evaluated)."""
+        from franky_sim.franka_robot_state import FrankaRobotState
+
+        tick = self
+        base = type(self.robot)
+
+        class _Robot(base):  # type: ignore[misc, valid-type]
+            @property
+            def state(self) -> Any:
+                f = tick.fields
+                return FrankaRobotState(
+                    **{k: tuple(float(x) for x in v) for k, v in f.items() if k in _TUPLE_FIELDS},
+                    m_ee=float(f["m_ee"][0]),
+                    m_load=float(f["m_load"][0]),
+                    control_command_success_rate=1.0,
+                )
+
+        _Robot.__name__ = base.__name__
+        self.robot.__class__ = _Robot
+
+    def refresh_static(self) -> None:
+        """Fields that change only through TCP commands (load, NE_T_EE, EE_T_K)."""
+        r = self.robot
+        p = r._BaseRobot__robot_parameters
+        tcp0 = r._BaseRobot__initial_tcp_placement
+        ne_t_ee = np.asarray(r._BaseRobot__NE_T_EE, dtype=np.float64)
+        v = self._views
+        v["F_T_EE"][:] = _franka_pose(tcp0 * pin.SE3(ne_t_ee.reshape((4, 4), order="F")))
+        v["EE_T_K"][:] = r.EE_T_K
+        v["F_T_NE"][:] = _franka_pose(tcp0)
+        v["NE_T_EE"][:] = ne_t_ee
+        v["m_ee"][:] = p.ee_mass
+        v["I_ee"][:] = p.ee_inertia
+        v["F_x_Cee"][:] = p.ee_com[:3]
+        v["m_load"][:] = r.m_load
+        v["I_load"][:] = r.I_load
+        v["F_x_Cload"][:] = r.F_x_Cload[:3]
+
+    # -- one tick -------------------------------------------------------------------------------
+
+    def run_once(self) -> list[Any]:
+        """Commands, control, one MuJoCo step, state, packets. Returns the readable extra fds."""
+        ready = self._poll()
+        self.step({id(x) for x in ready})
+        return [x for x in ready if any(x is e for e in self._extra)]
+
+    def _poll(self) -> list[Any]:
+        """One ``select`` over every socket that exists now and the extra fds."""
+        watch: list[Any] = [*self._extra]
+        for s in (self.rs, self.gs):
+            if s is None:
+                continue
+            sock = s._FrankaServer__tcp_socket or s._FrankaServer__server_socket
+            if sock is not None:
+                watch.append(sock)
+            if s._FrankaServer__udp_socket is not None:
+                watch.append(s._FrankaServer__udp_socket)
+        return select.select(watch, [], [], 0)[0] if watch else []
+
+    def step(self, ready_ids: set[int]) -> None:
+        """One tick, given the ids of the readable sockets."""
+        rs, gs = self.rs, self.gs
+        rs._FrankaRobotServer__has_new_command = False
+        self._serve_tcp(rs, ready_ids)
+        self._serve_udp(rs, ready_ids)
+        self._control()
+        if gs is not None:
+            self._serve_tcp(gs, ready_ids)
+            gs._post_process_commands()  # settle detection while a gripper motion runs
+        self._hand_pre_step()
+        self._mj.mj_step(self.robot.model, self.robot.data)
+        self._post_step()
+        self._send()
+        self.ticks += 1
+
+    def _serve_tcp(self, s: Any, ready_ids: set[int]) -> None:
+        sock = s._FrankaServer__tcp_socket or s._FrankaServer__server_socket
+        key = id(s)
+        if sock is not None and id(sock) in ready_ids:
+            self._tcp_window[key] = _TCP_WINDOW_TICKS
+        if self._tcp_window[key] > 0:
+            self._tcp_window[key] -= 1
+            s._FrankaServer__process_tcp_commands()
+            self.refresh_static()
+
+    def _serve_udp(self, rs: Any, ready_ids: set[int]) -> None:
+        udp = rs._FrankaServer__udp_socket
+        if udp is not None and id(udp) in ready_ids:
+            rs._process_udp_commands()  # franky-sim's: drains the socket, last command wins
+
+    # -- control (franky-sim's controllers, lean) -----------------------------------------------
+
+    def _measured(self) -> tuple[F64, F64]:
+        d = self.robot.data
+        return d.qpos[self._qadr], d.qvel[self._dadr]
+
+    def _control(self) -> None:
+        rs = self.rs
+        M = self._modes["M"]
+        mode = rs._FrankaRobotServer__control_mode
+        cc = rs._FrankaRobotServer__current_control_command
+        has_new = bool(rs._FrankaRobotServer__has_new_command)
+        self._elbow_explicit = None
+        self._Oc_explicit = None
+        if mode == M.POSITION:
+            self._joint_position(np.array(cc.q_c, dtype=np.float64), has_new)
+        elif mode == M.IDLE:
+            self._joint_position(np.array(rs._FrankaRobotServer__holding_q), True)
+        elif mode == M.CARTESIAN_POSITION:
+            mat = np.array(cc.O_T_EE_c).reshape((4, 4), order="F")
+            quat = pin.Quaternion(mat[:3, :3])
+            pose = np.array([*mat[:3, 3], quat.x, quat.y, quat.z, quat.w])
+            elbow = np.array(cc.elbow_c) if cc.valid_elbow else None
+            self._cartesian_position(pose, elbow, has_new)
+        else:
+            rs.stop_motion()  # franky sees the motion preempted
+            rs._FrankaRobotServer__holding_q = tuple(self._measured()[0])
+            self._joint_position(np.array(rs._FrankaRobotServer__holding_q), True)
+
+    def _joint_position(self, target: F64, call_observers: bool) -> None:
+        self._qd_target = target
+        self._qd_obs = call_observers
+        q, dq = self._measured()
+        model, data = self._pin_model, self._pin_data
+        nle = pin.nonLinearEffects(model, data, q, dq).copy()
+        g = pin.computeGeneralizedGravity(model, data, q).copy()
+        tau = self.robot.kp * (target - q) - self.robot.kv * dq + (nle - g)
+        if self._dq_ff_max is not None:
+            tau = tau + self.robot.kv * self._feedforward(target)
+        tau = np.minimum(np.maximum(tau, self._tau_lo), self._tau_hi)
+        self._tau_d = tau
+        applied = np.minimum(np.maximum(tau + g, self._tau_lo), self._tau_hi)
+        self._applied = applied
+        self.robot._applied_torques = applied.copy()
+        self.robot.data.qfrc_applied[self._dadr] = applied
+
+    def _feedforward(self, q: F64) -> F64:
+        self._ff_n += 1
+        if self._ff_q is None:
+            self._ff_dq = np.zeros(7)
+            self._ff_q, self._ff_n = q.copy(), 0
+        elif not np.array_equal(q, self._ff_q):
+            dq = (q - self._ff_q) / (self._ff_n * 0.001)
+            self._ff_dq = np.clip(dq, -self._dq_ff_max, self._dq_ff_max)
+            self._ff_q, self._ff_n = q.copy(), 0
+        elif self._ff_n >= 3:
+            self._ff_dq = np.zeros(7)
+        return self._ff_dq
+
+    def _cartesian_position(self, pose: F64, elbow: F64 | None, has_new: bool) -> None:
+        """franky-sim's ``cartesian_position_control``: 5 damped least-squares IK steps from the
+        measured joints, the elbow joint pinned when commanded, then joint position control."""
+        model, data = self._pin_model, self._pin_data
+        if elbow is not None and has_new:
+            self._elbow_explicit = elbow
+        target_se3 = pin.XYZQUATToSE3(pose)
+        self._Oc_explicit = target_se3
+        self._Oc_obs = has_new
+        fid = self.robot._BaseRobot__tcp_frame_id
+        target_q = np.array(self._measured()[0])
+        for _ in range(5):
+            pin.forwardKinematics(model, data, target_q)
+            pin.updateFramePlacement(model, data, fid)
+            err = pin.log6(data.oMf[fid].inverse() * target_se3).vector
+            if np.linalg.norm(err) < 1e-4:
+                break
+            J = pin.computeFrameJacobian(model, data, target_q, fid, pin.ReferenceFrame.LOCAL)
+            J_pinv = J.T @ np.linalg.inv(J @ J.T + 1e-4 * np.eye(6))
+            v = J_pinv @ err
+            if elbow is not None:
+                v_posture = np.zeros(model.nv)
+                flip = 1 if elbow[1] > 0 else -1
+                v_posture[3] = 0.5 * (flip * 1.57 - target_q[3])
+                v = v + (np.eye(model.nv) - J_pinv @ J) @ v_posture
+            target_q = pin.integrate(model, target_q, v)
+            if elbow is not None:
+                target_q[2] = elbow[0]
+        self._joint_position(target_q, has_new)
+
+    def _hand_pre_step(self) -> None:
+        """franky-sim's finger PD with its velocity and force limits."""
+        r, d = self.robot, self.robot.data
+        q, dq = d.qpos[self._fqadr], d.qvel[self._fdadr]
+        tau = r._kp_hand * (r._hand_goal_width / 2 - q) - r._kv_hand * dq
+        for i in range(2):
+            if abs(dq[i]) > r._hand_goal_velocity and np.sign(dq[i]) == np.sign(tau[i]):
+                tau[i] = -r._kv_hand[i] * dq[i]
+        lim = self._hand_force_limit
+        tau = np.clip(tau, max(-lim, -r._hand_goal_force), min(lim, r._hand_goal_force))
+        d.qfrc_applied[self._fdadr] = tau
+
+    # -- state (franky-sim's tracked components, in their evaluation order) --------------------
+
+    def _post_step(self) -> None:
+        t = self.t
+        q, dq = self._measured()
+        q, dq = np.array(q), np.array(dq)
+        model, data = self._pin_model, self._pin_data
+        fid = self.robot._BaseRobot__tcp_frame_id
+        self.fd_dq.update(t, dq)
+        elbow_c = (
+            self._elbow_explicit
+            if self._elbow_explicit is not None
+            else np.array([q[2], np.sign(q[3])])
+        )
+        self.fd_elbow.update(t, elbow_c)
+        delbow_c = (
+            self.fd_elbow.d * np.array([1, 0])
+            if self._elbow_explicit is not None
+            else np.array([self.fd_dq.d[2], 0.0])
+        )
+        self.fd_delbow.update(t, delbow_c)
+        ddelbow_c = np.array([dq[2], 0.0])
+        self.fd_ddelbow.update(t, ddelbow_c)
+        q_d = np.asarray(self._qd_target, dtype=np.float64)
+        if self._qd_obs:
+            self.fd_qd.update(t, q_d)
+        dq_d = self.fd_qd.d.copy()
+        self.fd_dqd.update(t, dq_d)
+        ddq_d = self.fd_dq.d.copy()
+        tau_J = self._applied.copy()
+        self.fd_tau.update(t, tau_J)
+        dtau_J = self.fd_tau.d
+        # the Jacobian call also places the TCP frame: FK(q_d), which franky-sim reports as O_T_EE
+        # too (its frame placement is aliased)
+        J = pin.computeFrameJacobian(model, data, q_d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        O_T_EE_d = pin.SE3(data.oMf[fid])
+        O_dP_EE_d = J @ dq_d
+        self.fd_odp.update(t, O_dP_EE_d)
+        O_T_EE_c = self._Oc_explicit if self._Oc_explicit is not None else O_T_EE_d
+        if self._Oc_explicit is None or self._Oc_obs:
+            self.pose_fd.update(t, O_T_EE_c)
+        O_dP_EE_c = self.pose_fd.twist if self._Oc_explicit is not None else O_dP_EE_d
+        self.fd_odpc.update(t, O_dP_EE_c)
+        O_ddP_EE_c = self.fd_odp.d
+
+        v = self._views
+        T_d = _franka_pose(O_T_EE_d)
+        v["O_T_EE"][:] = T_d
+        v["O_T_EE_d"][:] = T_d
+        v["elbow"][:] = (q[2], 1.0 if q[3] > 0.0 else -1.0)
+        v["elbow_d"][:] = (q_d[2], 1.0 if q_d[3] > 0.0 else -1.0)
+        v["tau_J"][:] = tau_J
+        v["tau_J_d"][:] = self._tau_d
+        v["dtau_J"][:] = dtau_J
+        v["q"][:] = q
+        v["q_d"][:] = q_d
+        v["dq"][:] = dq
+        v["dq_d"][:] = dq_d
+        v["ddq_d"][:] = ddq_d
+        v["tau_ext_hat_filtered"][:] = tau_J
+        v["O_dP_EE_d"][:] = O_dP_EE_d
+        v["elbow_c"][:] = elbow_c
+        v["delbow_c"][:] = delbow_c
+        v["ddelbow_c"][:] = ddelbow_c
+        v["O_T_EE_c"][:] = _franka_pose(O_T_EE_c)
+        v["O_dP_EE_c"][:] = O_dP_EE_c
+        v["O_ddP_EE_c"][:] = O_ddP_EE_c
+        self.fields = v
+        self.prev_t = t
+        self.t += 0.001
+
+    # -- packets -------------------------------------------------------------------------------
+
+    def mode_bytes(self) -> tuple[int, int, int]:
+        """(motion generator mode, controller mode, robot mode) as franky-sim reports them."""
+        rs, tab = self.rs, self._modes
+        mode = rs._FrankaRobotServer__control_mode
+        if mode == tab["M"].TORQUE:
+            ctrl = tab["ext"]
+        else:
+            ctrl = tab["ctrl"][rs._FrankaRobotServer__impedance_control_mode]
+        move = rs._FrankaRobotServer__current_motion_id > 0
+        return tab["gen"][mode], ctrl, self._robot_mode_move if move else self._robot_mode_idle
+
+    def state_packet(self) -> bytes:
+        """This tick's state as franky-sim's ``pack_state`` bytes (without the message id)."""
+        self._fill_packet()
+        return bytes(self._pkt[8:])
+
+    def _fill_packet(self) -> None:
+        self._floats[:] = self._work
+        gen, ctrl, robot_mode = self.mode_bytes()
+        pkt = self._pkt
+        pkt[_TAIL] = gen
+        pkt[_TAIL + 1] = ctrl
+        pkt[_TAIL + 2 + 82] = robot_mode
+        struct.pack_into("<f", pkt, _TAIL + 2 + 82 + 1, 1.0)
+
+    def _send(self) -> None:
+        rs, gs = self.rs, self.gs
+        udp = rs._FrankaServer__udp_socket
+        if udp is not None:
+            self._fill_packet()
+            mid = rs._FrankaServer__message_id
+            struct.pack_into("<Q", self._pkt, 0, mid)
+            udp.sendto(
+                self._pkt, (rs._FrankaServer__client_address, rs._FrankaServer__client_udp_port)
+            )
+            rs._FrankaServer__message_id = mid + 1
+        if gs is None or self.ticks % self._gripper_every_n:
+            return
+        gudp = gs._FrankaServer__udp_socket
+        if gudp is not None:
+            mid = gs._FrankaServer__message_id
+            _GRIPPER.pack_into(
+                self._gpkt, 0, mid, self.robot.hand_width, gs._max_width, gs._is_grasping, 20
+            )
+            gudp.sendto(
+                self._gpkt, (gs._FrankaServer__client_address, gs._FrankaServer__client_udp_port)
+            )
+            gs._FrankaServer__message_id = mid + 1
+
+
+#: FrankaRobotState fields that are tuples of floats (the rest are modes and scalars)
+_TUPLE_FIELDS = frozenset(n for n, c in STATE_FLOATS if n not in ("m_ee", "m_load"))

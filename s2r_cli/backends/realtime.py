@@ -1,0 +1,180 @@
+"""Real-time accounting of the lab's 1 kHz loop, and the bound that aborts a motion like libfranka.
+
+A real FR3 runs its 1 kHz loop in hardware and stops with a *communication constraints
+violation* reflex when the controlling PC misses its cycle. The embedded lab is a simulation on
+a shared CPU: two things can go wrong, and both are watched here, per tick, in the server:
+
+* the **server** falls behind real time (its tick takes longer than 1 ms, or the process is
+  descheduled): the robot and the cubes advance slower than the wall clock;
+* the **client** (franky in the s2r process) misses the robot's cycle: during a motion a tick
+  arrives with no new command and the robot holds a stale target.
+
+:class:`RealtimeMeter` is the per-tick bookkeeping (pure, testable without a server).
+:class:`RealtimeBound` is what counts as "not real time"; a violation during a robot motion
+stops the motion (the server preempts it, franky raises, the episode is aborted with the
+violation as its reason), and every episode's :class:`RealtimeFigures` are stored with it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from s2r_cli.errors import BackendError
+
+#: Simulation step of the lab's loop (one libfranka cycle).
+TICK_S = 0.001
+
+
+@dataclass(frozen=True)
+class RealtimeBound:
+    """When the lab counts as having lost real time.
+
+    ``window_ticks``: sliding window (ticks, 1 ms each) for the sim/wall ratio;
+    ``min_sim_wall``: the ratio below which the window is a violation; ``late_tick_s``: a tick
+    that starts this much after its deadline is late; ``max_late_ticks``: late ticks allowed in
+    one window; ``max_missed_commands``: consecutive motion ticks without a new client command
+    (libfranka's real robot tolerates only a few lost cycles before its reflex).
+    """
+
+    window_ticks: int = 200
+    min_sim_wall: float = 0.9
+    late_tick_s: float = 0.002
+    max_late_ticks: int = 40
+    max_missed_commands: int = 20
+
+    def __post_init__(self) -> None:
+        if self.window_ticks < 10:
+            raise BackendError(f"realtime window_ticks must be >= 10, got {self.window_ticks}")
+        if not 0.0 < self.min_sim_wall <= 1.0:
+            raise BackendError(f"realtime min_sim_wall must be in (0, 1], got {self.min_sim_wall}")
+
+
+@dataclass(frozen=True)
+class RealtimeFigures:
+    """The loop's figures over one span (an episode): what is stored with every lab episode.
+
+    ``sim_wall``: simulated / wall seconds over the span; ``min_window_sim_wall``: the worst
+    sliding window; ``late_ticks``: ticks that started ``late_tick_s`` or more after their
+    deadline; ``max_late_s``: the worst lateness; ``motion_ticks``: ticks inside robot motions;
+    ``missed_commands``: motion ticks without a new client command, ``max_missed_run`` the
+    longest run of them; ``violation``: the first violation of the bound, or ``None``.
+    """
+
+    ticks: int
+    sim_s: float
+    wall_s: float
+    sim_wall: float
+    min_window_sim_wall: float
+    late_ticks: int
+    max_late_s: float
+    motion_ticks: int
+    missed_commands: int
+    max_missed_run: int
+    violation: str | None
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_json(cls, raw: dict[str, Any]) -> RealtimeFigures:
+        return cls(**{k: raw[k] for k in cls.__dataclass_fields__})
+
+
+class RealtimeMeter:
+    """Per-tick bookkeeping of the loop against a :class:`RealtimeBound`.
+
+    Call :meth:`tick` once per tick with the wall time the tick started, its deadline, whether a
+    robot motion is running and whether the client sent a new command. It returns the violation
+    (one line) the first time the bound is broken inside a motion, else ``None``.
+    """
+
+    def __init__(self, bound: RealtimeBound = RealtimeBound()) -> None:
+        self.bound = bound
+        self._ring = [0.0] * bound.window_ticks
+        self._late_ring = [0] * bound.window_ticks
+        self.reset(0.0)
+
+    def reset(self, now_s: float) -> None:
+        """Start a new span (an episode) at wall time ``now_s``."""
+        self._t0 = now_s
+        self._last = now_s
+        self._n = 0
+        self._late = 0
+        self._late_in_window = 0
+        self._max_late = 0.0
+        self._min_window = float("inf")
+        self._motion = 0
+        self._missed = 0
+        self._run = 0
+        self._max_run = 0
+        self.violation: str | None = None
+
+    def tick(
+        self, start_s: float, deadline_s: float, in_motion: bool, new_command: bool
+    ) -> str | None:
+        b, i = self.bound, self._n % self.bound.window_ticks
+        lateness = start_s - deadline_s
+        late = 1 if lateness >= b.late_tick_s else 0
+        self._late += late
+        self._late_in_window += late - self._late_ring[i]
+        self._late_ring[i] = late
+        self._max_late = max(self._max_late, lateness)
+        window_ratio = float("inf")
+        if self._n >= b.window_ticks:
+            span = start_s - self._ring[i]
+            window_ratio = b.window_ticks * TICK_S / span if span > 0 else float("inf")
+            self._min_window = min(self._min_window, window_ratio)
+        self._ring[i] = start_s
+        self._n += 1
+        self._last = start_s
+        if in_motion:
+            self._motion += 1
+            if new_command:
+                self._run = 0
+            else:
+                self._missed += 1
+                self._run += 1
+                self._max_run = max(self._max_run, self._run)
+        else:
+            self._run = 0
+        if not in_motion or self.violation is not None:
+            return None
+        if window_ratio < b.min_sim_wall:
+            self.violation = (
+                f"the lab lost real time: sim/wall {window_ratio:.2f} over "
+                f"{b.window_ticks} ms (bound {b.min_sim_wall:g})"
+            )
+        elif self._late_in_window > b.max_late_ticks:
+            self.violation = (
+                f"the lab lost real time: {self._late_in_window} ticks late by >= "
+                f"{b.late_tick_s * 1e3:g} ms within {b.window_ticks} ms (bound {b.max_late_ticks})"
+            )
+        elif self._run > b.max_missed_commands:
+            self.violation = (
+                f"communication constraints violation: the robot got no command for {self._run} "
+                f"consecutive 1 ms cycles (bound {b.max_missed_commands}; the controlling "
+                "process could not keep real time)"
+            )
+        return self.violation
+
+    def figures(self) -> RealtimeFigures:
+        wall = self._last - self._t0
+        sim = self._n * TICK_S
+        return RealtimeFigures(
+            ticks=self._n,
+            sim_s=sim,
+            wall_s=wall,
+            sim_wall=sim / wall if wall > 0 else 1.0,
+            min_window_sim_wall=self._min_window if self._min_window != float("inf") else 1.0,
+            late_ticks=self._late,
+            max_late_s=max(0.0, self._max_late),
+            motion_ticks=self._motion,
+            missed_commands=self._missed,
+            max_missed_run=self._max_run,
+            violation=self.violation,
+        )
+
+
+class RealtimeViolation(BackendError):
+    """The lab could not keep real time during a motion; the motion was stopped (aborted)."""

@@ -54,6 +54,7 @@ from numpy.typing import NDArray
 
 from s2r_cli.atomic import write_text_atomic
 from s2r_cli.backends.factory import BACKENDS, BackendOptions, open_backend
+from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.config import Config
 from s2r_cli.errors import (
     InputError,
@@ -750,7 +751,8 @@ class _Run:
                     spec = sample_trial_scene(spec, self.seed, scenes)
                 result = self.trial(runner, loop, spec)
                 results.append(result)
-                self.report.trials[result.episode_id] = result
+                if result.status != "aborted":  # an aborted trial is redone by the next run
+                    self.report.trials[result.episode_id] = result
                 per_task, overall, _ = _summaries(
                     self.tasks, self.specs, self.session, self.report.trials
                 )
@@ -770,9 +772,7 @@ class _Run:
         driver, world = backend.driver, backend.world
         task = spec.task
         # the lab's operator draws its placement errors per trial: a resumed run places alike
-        reseed = getattr(world, "reseed", None)
-        if callable(reseed):
-            reseed(spec.operator_seed)
+        runner.begin_episode(spec.operator_seed)
         runner.say(f"trial {spec.episode_id} ({task.name}, #{spec.trial}): setting the scene")
         try:
             scene: SceneSetup = runner.set_scene(
@@ -814,10 +814,21 @@ class _Run:
             )
             with recorder:
                 outcome = loop.run(spec, recorder, initial)
+                realtime = runner.end_episode()
         except KeyboardInterrupt:
             mark_aborted(session, spec.episode_id, task.name, task.instruction, driver,
                          "interrupted (Ctrl-C)", t_unix, t_wall)  # fmt: skip
             raise
+        except RealtimeViolation as exc:  # the lab stopped the motion, like a real FR3's reflex
+            mark_aborted(session, spec.episode_id, task.name, task.instruction, driver, str(exc),
+                         t_unix, t_wall)  # fmt: skip
+            runner.say(f"trial {spec.episode_id}: aborted ({exc}); the next run redoes it")
+            return TrialResult(
+                episode_id=spec.episode_id, task=task.name, trial=spec.trial, status="aborted",
+                reason=str(exc), stop="aborted", chunks=0,
+                duration_s=time.perf_counter() - t_wall, motion_s=0.0, placement_error_m=None,
+                infer_ms_median=None,
+            )  # fmt: skip
         except S2RError as exc:
             mark_aborted(session, spec.episode_id, task.name, task.instruction, driver, str(exc),
                          t_unix, t_wall)  # fmt: skip
@@ -836,6 +847,7 @@ class _Run:
             motion_s=outcome.motion_s,
             calibration=None if scene.calibration is None else scene.calibration.to_json(),
             placement_error_m=err,
+            realtime=None if realtime is None else realtime.to_json(),
         )
         runner.say(f"trial {spec.episode_id}: {outcome.status} ({outcome.reason})")
         return TrialResult(

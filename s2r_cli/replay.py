@@ -13,7 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from s2r_cli.backends.factory import BackendOptions, open_backend
+from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.config import Config
 from s2r_cli.episodes import ExpertEpisode
 from s2r_cli.errors import InputError, S2RError
@@ -50,6 +53,12 @@ class ReplaySummary:
     session: Path
     results: tuple[EpisodeResult, ...]
     skipped: tuple[int, ...]
+
+
+def operator_seed(lab_seed: int, episode_id: int) -> int:
+    """The lab operator's seed for one episode: from ``(lab.seed, episode_id)`` only, so an
+    episode's placement errors do not depend on which episodes ran before it."""
+    return int(np.random.SeedSequence([int(lab_seed), int(episode_id)]).generate_state(1)[0])
 
 
 def parse_episode_spec(spec: str | None, available: list[int]) -> list[int]:
@@ -151,6 +160,7 @@ def _replay_one(
 ) -> EpisodeResult:
     t_unix, t_wall = time.time(), time.perf_counter()
     driver, world = runner.backend.driver, runner.backend.world
+    runner.begin_episode(operator_seed(runner.config.lab.seed, ep.episode_id))
     try:
         scene = runner.prepare(ep, calibrate)
         initial = world.object_poses() or {
@@ -174,6 +184,7 @@ def _replay_one(
         )
         with recorder:
             motion_s = runner.execute(ep, plan, recorder)
+            realtime = runner.end_episode()
             success, reason = world.label_success(ep.task, initial)
     except KeyboardInterrupt:
         mark_aborted(
@@ -187,6 +198,13 @@ def _replay_one(
             t_wall,
         )
         raise
+    except RealtimeViolation as exc:  # the lab stopped the motion, like a real FR3's reflex
+        mark_aborted(
+            session, ep.episode_id, ep.task, ep.instruction, driver, str(exc), t_unix, t_wall
+        )
+        runner.say(f"episode {ep.episode_id}: aborted ({exc}); the next run redoes it")
+        duration = time.perf_counter() - t_wall
+        return EpisodeResult(ep.episode_id, ep.task, "aborted", str(exc), duration, 0.0, None)
     except S2RError as exc:
         mark_aborted(
             session, ep.episode_id, ep.task, ep.instruction, driver, str(exc), t_unix, t_wall
@@ -207,6 +225,7 @@ def _replay_one(
         motion_s=motion_s,
         calibration=None if scene.calibration is None else scene.calibration.to_json(),
         placement_error_m=err,
+        realtime=None if realtime is None else realtime.to_json(),
     )
     runner.say(f"episode {ep.episode_id}: {status} ({reason})")
     return EpisodeResult(ep.episode_id, ep.task, status, reason, duration, motion_s, err)

@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from s2r_cli.backends.base import RobotDriver, RobotState
 from s2r_cli.backends.factory import Backend
+from s2r_cli.backends.realtime import RealtimeFigures, RealtimeViolation
 from s2r_cli.calibrate import CalibrationResult, ObjectPlacement, PlacementTargets, calibrate_scene
 from s2r_cli.config import Config
 from s2r_cli.episodes import ExpertEpisode
@@ -75,6 +76,31 @@ class EpisodeRunner:
         self.kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
         self.executor = Executor(self.kin, config.executor, config.safety)
         self.say = on_event or (lambda _m: None)
+
+    # --- episode bracket ----------------------------------------------------------------------
+
+    def begin_episode(self, operator_seed: int) -> None:
+        """Before an episode's scene: the world's operator draws its placement errors from
+        ``operator_seed`` (so a resumed run places the cubes as an uninterrupted one), and the
+        backend's real-time account (lab) starts anew."""
+        reseed = getattr(self.backend.world, "reseed", None)
+        if callable(reseed):
+            reseed(operator_seed)
+        realtime = getattr(self.backend, "realtime", None)
+        if realtime is not None:
+            realtime.reset()
+
+    def end_episode(self) -> RealtimeFigures | None:
+        """The episode's real-time figures (``None`` where the backend keeps its own time).
+        Raises :class:`RealtimeViolation` if the loop broke its bound during a motion: such an
+        episode is aborted, never labelled (call it inside the recorder's ``with``)."""
+        realtime = getattr(self.backend, "realtime", None)
+        if realtime is None:
+            return None
+        figures: RealtimeFigures = realtime.figures()
+        if figures.violation:
+            raise RealtimeViolation(figures.violation)
+        return figures
 
     # --- scene set-up -------------------------------------------------------------------------
 

@@ -64,6 +64,9 @@ class EpisodeEntry:
     motion_s: float | None = None
     calibration: Mapping[str, Any] | None = None
     placement_error_m: float | None = None
+    #: the lab loop's real-time figures over the episode (``RealtimeFigures.to_json()``);
+    #: ``None`` where the backend keeps its own time (sim, fr3)
+    realtime: Mapping[str, Any] | None = None
 
     @property
     def finished(self) -> bool:
@@ -261,6 +264,7 @@ class Session:
         motion_s: float | None = None,
         calibration: Mapping[str, Any] | None = None,
         placement_error_m: float | None = None,
+        realtime: Mapping[str, Any] | None = None,
     ) -> EpisodeEntry:
         """Record the outcome of one episode (replacing an earlier entry, e.g. an aborted one)
         and rewrite the index atomically. ``bag`` may be absolute (inside the session) or
@@ -304,6 +308,9 @@ class Session:
             if calibration is None
             else MappingProxyType(_jsonable(dict(calibration), f"{where}: calibration")),
             placement_error_m=None if placement_error_m is None else float(placement_error_m),
+            realtime=None
+            if realtime is None
+            else MappingProxyType(_jsonable(dict(realtime), f"{where}: realtime")),
         )
         with self._lock:
             self._entries[entry.episode_id] = entry
@@ -336,6 +343,7 @@ class Session:
 def _entry_doc(e: EpisodeEntry) -> dict[str, Any]:
     d = {f.name: getattr(e, f.name) for f in fields(e)}
     d["calibration"] = None if e.calibration is None else dict(e.calibration)
+    d["realtime"] = None if e.realtime is None else dict(e.realtime)
     return d
 
 
@@ -395,6 +403,9 @@ def _parse(raw: Any, where: str) -> tuple[SessionInfo, dict[int, EpisodeEntry]]:
         if status not in STATUSES:
             raise SessionError(f"{w}: field 'status' is {status!r}, expected {choices(STATUSES)}")
         calibration = _get(e, "calibration", (dict,), w, nullable=True)
+        realtime = e.get("realtime")  # absent in sessions recorded before s2r 0.2
+        if realtime is not None and not isinstance(realtime, dict):
+            raise SessionError(f"{w}: field 'realtime' must be an object or null, got {realtime!r}")
         entries[eid] = EpisodeEntry(
             episode_id=eid,
             task=_get(e, "task", (str,), w),
@@ -407,6 +418,7 @@ def _parse(raw: Any, where: str) -> tuple[SessionInfo, dict[int, EpisodeEntry]]:
             motion_s=_float(_get(e, "motion_s", num, w, nullable=True)),
             calibration=None if calibration is None else MappingProxyType(calibration),
             placement_error_m=_float(_get(e, "placement_error_m", num, w, nullable=True)),
+            realtime=None if realtime is None else MappingProxyType(realtime),
         )
     return info, entries
 

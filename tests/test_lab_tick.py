@@ -109,9 +109,9 @@ def test_fast_tick_reproduces_franky_sim_tick():
         rs_b = tick.rs
         pending: list[bytes] = []
 
-        def inject(rs, ready_ids):  # where franky-sim's UDP reader hands over commands
+        def inject(rs, ready_ids):  # where the socket reader hands over commands
             for data in pending:
-                rs._handle_udp_command(data)
+                assert tick.accept_command(data)
 
         tick._serve_udp = inject  # type: ignore[method-assign]
 
@@ -169,6 +169,57 @@ def test_fast_tick_reproduces_franky_sim_tick():
         # the motions really moved the arm and the fingers
         assert moved_m > 0.02
         assert robot_b.hand_width < 0.07  # closing from 0.08 towards 0.03
+    finally:
+        for srv, sim in ((srv_a, sim_a), (srv_b, sim_b)):
+            srv.cleanup()
+            sim.cleanup()
+
+
+def test_udp_command_size_matches_franky_sim():
+    from s2r_cli.backends import lab_tick
+
+    assert UDPCommand.STRUCT.size == lab_tick._UDP_COMMAND_BYTES
+
+
+def _start_second_motion_with_a_stale_finish(rs, take) -> None:
+    """Motion 1 runs and finishes; libfranka, still seeing states of motion 1, sends one more
+    ``motion_generation_finished`` command; the next Move is processed first (TCP before UDP in
+    one tick), then that stale command (it answers state 41, motion 2 starts at state 50)."""
+    q = tuple(Config().robot.ready_q_rad)
+    ctrl, gen = (
+        MoveCommandControllerMode.kJointImpedance,
+        MoveCommandMotionGeneratorMode.kJointPosition,
+    )
+    rs._FrankaServer__message_id = 40
+    rs.start_motion(ctrl, gen, 1)
+    take(_udp(40, q_c=q))
+    take(_udp(41, q_c=q, finished=True))  # the first finish: motion 1 done
+    rs._FrankaServer__message_id = 50
+    rs.start_motion(ctrl, gen, 2)  # the next Move
+    take(_udp(41, q_c=q, finished=True))  # the stale finish, answering state 41
+
+
+def test_a_stale_finish_does_not_end_the_next_motion():
+    """The root cause of the bogus lab runs: franky-sim ends a motion it has just started when a
+    stale ``motion_generation_finished`` command of the previous motion arrives after the Move;
+    the arm skips the whole motion and franky is told it succeeded. The lab tick drops it."""
+    sim_a, srv_a, _ = _build("127.0.0.203")
+    sim_b, srv_b, _ = _build("127.0.0.204")
+    try:
+        rs_a = srv_a.robot_servers[0]
+        rs_a.process_commands()  # one franky-sim tick: its state exists afterwards
+        sim_a.step()
+        _start_second_motion_with_a_stale_finish(rs_a, rs_a._handle_udp_command)
+        assert rs_a.current_motion_id == 0  # franky-sim: motion 2 is over before it began
+
+        tick = LabTick(sim_b, srv_b, dq_ff_max=lab_server._DQ_MAX)
+        tick.step(set())
+        taken = []
+        _start_second_motion_with_a_stale_finish(
+            tick.rs, lambda data: taken.append(tick.accept_command(data))
+        )
+        assert taken == [True, True, False] and tick.stale_commands == 1
+        assert tick.rs.current_motion_id == 2  # the lab: motion 2 runs
     finally:
         for srv, sim in ((srv_a, sim_a), (srv_b, sim_b)):
             srv.cleanup()

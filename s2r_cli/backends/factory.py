@@ -8,6 +8,7 @@ from typing import Protocol
 import numpy as np
 
 from s2r_cli.backends.base import Camera, RobotDriver, World
+from s2r_cli.backends.realtime import RealtimeAccount
 from s2r_cli.config import Config
 from s2r_cli.errors import InputError, choices
 from s2r_cli.tasks import judge_success, task_by_name
@@ -26,6 +27,11 @@ class Backend(Protocol):
     def camera(self) -> Camera: ...
     @property
     def world(self) -> World: ...
+    @property
+    def realtime(self) -> RealtimeAccount | None:
+        """The loop's real-time account where it can be lost (lab), else ``None``."""
+        ...
+
     def close(self) -> None: ...
 
 

@@ -42,6 +42,7 @@ from s2r_cli.backends.lab_server import (
     ServerStats,
     loopback_candidates,
 )
+from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError
 from s2r_cli.geometry.pose import check_pose
@@ -141,6 +142,37 @@ class LabWorld:
         return self._server.stats()
 
 
+def realtime_bound(cfg: Config) -> RealtimeBound:
+    """The lab's real-time bound from the run's config (``lab.realtime_*``)."""
+    return RealtimeBound(
+        window_ticks=cfg.lab.realtime_window_ms,
+        min_sim_wall=cfg.lab.realtime_min_sim_wall,
+        max_missed_commands=cfg.lab.max_missed_commands,
+    )
+
+
+class LabRealtime:
+    """The lab loop's real-time account (:class:`~s2r_cli.backends.realtime.RealtimeAccount`):
+    the server keeps it per tick, this reads and resets it."""
+
+    def __init__(self, server: LabServer) -> None:
+        self._server = server
+
+    @property
+    def bound(self) -> RealtimeBound:
+        return self._server.options.realtime
+
+    def reset(self) -> None:
+        self._server.realtime_reset()
+
+    def figures(self) -> RealtimeFigures:
+        return self._server.realtime()
+
+    def violation(self) -> str | None:
+        """The bound's first violation since :meth:`reset` (why the server stopped a motion)."""
+        return self.figures().violation
+
+
 class LabBackend:
     """The ``lab`` backend: ``driver`` (robot path), ``camera``, ``world`` (lab only).
 
@@ -176,6 +208,8 @@ class LabBackend:
                 server_options = dataclasses.replace(
                     server_options, hosts=loopback_candidates(cfg.lab.host)
                 )
+            if server_options.realtime == RealtimeBound():  # not set by the caller: the config's
+                server_options = dataclasses.replace(server_options, realtime=realtime_bound(cfg))
             self._server = LabServer(
                 cfg.scene,
                 cfg.camera,
@@ -199,6 +233,9 @@ class LabBackend:
         # --- the lab's camera, ground truth and operator ---
         self.camera = LabCamera(self._server, self._renderer, name=cfg.camera.name)
         self.world = LabWorld(self._server, cfg, success_fn)
+        self.realtime = LabRealtime(self._server)
+        # a motion the server stopped for its real-time bound says so (like libfranka's reflex)
+        self.driver.abort_reason = self.realtime.violation
         self.start_s = time.perf_counter() - t0
 
     @property

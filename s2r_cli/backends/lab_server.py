@@ -258,6 +258,7 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
     sim_t0 = float(data.time)
     meter = RealtimeMeter(options.realtime)
     meter.reset(t0)
+    stale0 = 0
     try:
         while True:
             t_tick = time.perf_counter()
@@ -300,9 +301,11 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
                         )
                     elif cmd == "rt_reset":
                         meter.reset(time.perf_counter())
+                        stale0 = tick.stale_commands if tick is not None else 0
                         reply = None
                     elif cmd == "rt":
-                        reply = meter.figures().to_json()
+                        stale = tick.stale_commands - stale0 if tick is not None else 0
+                        reply = meter.figures(stale).to_json()
                     else:
                         raise ValueError(f"unknown lab request {cmd!r}")
                     conn.send(("ok", reply))

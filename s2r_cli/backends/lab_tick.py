@@ -59,7 +59,9 @@ N_FLOATS = sum(n for _, n in STATE_FLOATS)
 #: 41 reflex reasons + robot mode (uint8) + control command success rate (float32)
 PACKET_BYTES = 8 + 4 * N_FLOATS + 2 + 41 + 41 + 1 + 4
 _TAIL = 8 + 4 * N_FLOATS  # offset of the mode bytes
-_GRIPPER = struct.Struct("<I dd?H")  # message id, width, max width, is grasping, temperature
+_GRIPPER = struct.Struct("<I dd?H")
+_MESSAGE_ID = struct.Struct("<Q")
+_UDP_COMMAND_BYTES = 371  # franky-sim's UDPCommand.STRUCT (checked in tests/test_lab_tick.py)  # message id, width, max width, is grasping, temperature
 
 _ALPHA = 0.95  # franky-sim's finite-difference filter
 _TCP_WINDOW_TICKS = 50  # keep reading a TCP socket this long after it was readable
@@ -73,7 +75,7 @@ class _Fd:
     def __init__(self, n: int) -> None:
         self.v: F64 | None = None
         self.t = 0.0
-        self.d = np.zeros(n)
+        self.d: F64 = np.zeros(n)
 
     def update(self, t: float, v: F64) -> None:
         """``v`` is kept, not copied: callers pass a fresh array every tick."""
@@ -195,6 +197,12 @@ class LabTick:
             o += n
         self.fields: dict[str, F64] = self._views
         self._gpkt = bytearray(_GRIPPER.size)
+        self._ubuf = bytearray(2048)
+        self._motion_id = 0
+        self._motion_first_state = 0
+        #: commands dropped: answering a state from before the current motion / of a wrong size
+        self.stale_commands = 0
+        self.malformed_commands = 0
         self.refresh_static()
         self._install_state_property()
 
@@ -297,7 +305,9 @@ class LabTick:
         """One tick, given the ids of the readable sockets."""
         rs, gs = self.rs, self.gs
         rs._FrankaRobotServer__has_new_command = False
+        self.note_motion_start()
         self._serve_tcp(rs, ready_ids)
+        self.note_motion_start()  # a Move in this tick: its commands answer states from now on
         self._serve_udp(rs, ready_ids)
         self._control()
         if gs is not None:
@@ -320,9 +330,48 @@ class LabTick:
             self.refresh_static()
 
     def _serve_udp(self, rs: Any, ready_ids: set[int]) -> None:
+        """Drain the robot's UDP socket; every command goes through :meth:`accept_command`."""
         udp = rs._FrankaServer__udp_socket
-        if udp is not None and id(udp) in ready_ids:
-            rs._process_udp_commands()  # franky-sim's: drains the socket, last command wins
+        if udp is None or id(udp) not in ready_ids:
+            return
+        buf = self._ubuf
+        while True:
+            try:
+                n = udp.recv_into(buf)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:  # the client went away: franky-sim resets on the TCP side
+                return
+            if n != _UDP_COMMAND_BYTES:
+                self.malformed_commands += 1
+                continue
+            self.accept_command(bytes(buf[:n]))
+
+    def note_motion_start(self) -> None:
+        """Remember the first state message id of a motion that has just started."""
+        motion_id = self.rs._FrankaRobotServer__current_motion_id
+        if motion_id != self._motion_id:
+            self._motion_id = motion_id
+            if motion_id:
+                self._motion_first_state = self.rs._FrankaServer__message_id
+
+    def accept_command(self, data: bytes) -> bool:
+        """Hand one UDP command to franky-sim's handler, unless it is stale.
+
+        libfranka stamps each command with the id of the state it answers. A command answering a
+        state sent *before* the current motion started belongs to the previous motion: libfranka
+        keeps sending ``motion_generation_finished`` commands until it sees the robot idle, and
+        under load the last of them reach the server in the same tick as the next Move. franky-sim
+        takes them for the new motion: it stops the motion it has just started and reports it
+        finished (the arm skipped a whole segment: the bogus 38 cm gap of issue 9). A real FR3
+        ignores them; so does the lab. Returns whether the command was taken."""
+        self.note_motion_start()
+        (message_id,) = _MESSAGE_ID.unpack_from(data)
+        if self._motion_id and message_id < self._motion_first_state:
+            self.stale_commands += 1
+            return False
+        self.rs._handle_udp_command(data)
+        return True
 
     # -- control (franky-sim's controllers, lean) -----------------------------------------------
 
@@ -377,7 +426,8 @@ class LabTick:
             self._ff_q, self._ff_n = q.copy(), 0
         elif not np.array_equal(q, self._ff_q):
             dq = (q - self._ff_q) / (self._ff_n * 0.001)
-            self._ff_dq = np.clip(dq, -self._dq_ff_max, self._dq_ff_max)
+            bound = self._dq_ff_max if self._dq_ff_max is not None else np.inf
+            self._ff_dq = np.clip(dq, -bound, bound)
             self._ff_q, self._ff_n = q.copy(), 0
         elif self._ff_n >= 3:
             self._ff_dq = np.zeros(7)

@@ -18,7 +18,7 @@ violation as its reason), and every episode's :class:`RealtimeFigures` are store
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from s2r_cli.errors import BackendError
 
@@ -58,7 +58,9 @@ class RealtimeFigures:
     sliding window; ``late_ticks``: ticks that started ``late_tick_s`` or more after their
     deadline; ``max_late_s``: the worst lateness; ``motion_ticks``: ticks inside robot motions;
     ``missed_commands``: motion ticks without a new client command, ``max_missed_run`` the
-    longest run of them; ``violation``: the first violation of the bound, or ``None``.
+    longest run of them; ``violation``: the first violation of the bound, or ``None``;
+    ``stale_commands``: client commands the lab dropped because they answered a state from
+    before the current motion (see ``LabTick.accept_command``).
     """
 
     ticks: int
@@ -72,13 +74,14 @@ class RealtimeFigures:
     missed_commands: int
     max_missed_run: int
     violation: str | None
+    stale_commands: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
     @classmethod
     def from_json(cls, raw: dict[str, Any]) -> RealtimeFigures:
-        return cls(**{k: raw[k] for k in cls.__dataclass_fields__})
+        return cls(**{k: raw[k] for k in cls.__dataclass_fields__ if k in raw})
 
 
 class RealtimeMeter:
@@ -158,7 +161,7 @@ class RealtimeMeter:
             )
         return self.violation
 
-    def figures(self) -> RealtimeFigures:
+    def figures(self, stale_commands: int = 0) -> RealtimeFigures:
         wall = self._last - self._t0
         sim = self._n * TICK_S
         return RealtimeFigures(
@@ -173,8 +176,26 @@ class RealtimeMeter:
             missed_commands=self._missed,
             max_missed_run=self._max_run,
             violation=self.violation,
+            stale_commands=stale_commands,
         )
 
 
 class RealtimeViolation(BackendError):
     """The lab could not keep real time during a motion; the motion was stopped (aborted)."""
+
+
+class RealtimeAccount(Protocol):
+    """A backend whose loop can lose real time (the lab): per-episode figures against a bound.
+    Backends without one (``sim`` steps as fast as it can; a real FR3 enforces its own loop)
+    expose ``realtime = None``."""
+
+    @property
+    def bound(self) -> RealtimeBound: ...
+
+    def reset(self) -> None:
+        """Start the account of a new episode."""
+        ...
+
+    def figures(self) -> RealtimeFigures:
+        """The figures since :meth:`reset`."""
+        ...

@@ -503,6 +503,8 @@ class SimBackend:
     """
 
     name = "sim"
+    #: PyBullet steps as fast as it can: no real time to lose
+    realtime = None
 
     def __init__(
         self,

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from s2r_cli.backends.realtime import RealtimeBound
 from s2r_cli.errors import ConfigError
 
 if TYPE_CHECKING:
@@ -23,6 +24,8 @@ class GapConfig:
     ``overlay_episodes``: episodes drawn in the path-overlay figures (one per task first).
     ``figures``: write PNG figures (``write_report``).
     ``strict``: fail on the first episode that cannot be paired instead of listing it.
+    ``min_sim_wall``: lab episodes whose loop ran below this sim/wall ratio over a window
+    (their stored real-time figures) are excluded, with the reason.
     """
 
     spacing_m: float = 0.002
@@ -32,6 +35,7 @@ class GapConfig:
     overlay_episodes: int = 4
     figures: bool = True
     strict: bool = False
+    min_sim_wall: float = RealtimeBound().min_sim_wall
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.spacing_m) and self.spacing_m > 0):
@@ -39,6 +43,10 @@ class GapConfig:
         if not math.isfinite(self.z_threshold_m):
             raise ConfigError(
                 f"gap-report z_threshold_m: expected a finite value, got {self.z_threshold_m!r}"
+            )
+        if not (0.0 < self.min_sim_wall <= 1.0):
+            raise ConfigError(
+                f"gap-report min_sim_wall: expected a value in (0, 1], got {self.min_sim_wall!r}"
             )
         if not (0.0 < self.confidence < 1.0):
             raise ConfigError(

@@ -37,7 +37,14 @@ def build_gap_report(
         if progress is not None:
             progress(done, 2 * total, what)
 
-    loaded = load_pairs(experts_dir, session_dir, baseline_dir, strict=cfg.strict, progress=on_load)
+    loaded = load_pairs(
+        experts_dir,
+        session_dir,
+        baseline_dir,
+        strict=cfg.strict,
+        progress=on_load,
+        min_sim_wall=cfg.min_sim_wall,
+    )
     n_loaded = loaded_total[0]
 
     def on_compute(done: int, total: int, what: str) -> None:

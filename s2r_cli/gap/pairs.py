@@ -39,6 +39,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
 from s2r_cli.episodes import ExpertEpisode
 from s2r_cli.errors import InputError, S2RError, SessionError
 from s2r_cli.expert_set import ExpertSet, load_expert_set
@@ -245,6 +246,26 @@ def _object_positions(bag: BagEpisode, task: str) -> tuple[F64 | None, F64 | Non
     return bag.object_poses[0, idx, :3], bag.object_poses[-1, idx, :3]
 
 
+def realtime_problem(entry: EpisodeEntry, min_sim_wall: float) -> str | None:
+    """Why an episode's real-time figures (lab) put it outside the bound, or ``None``: its loop
+    ran below ``min_sim_wall`` over a window, or broke the bound during a motion (an episode
+    recorded with the lab's abort switched off, or by an s2r without the abort)."""
+    if entry.realtime is None:
+        return None
+    try:
+        rt = RealtimeFigures.from_json(dict(entry.realtime))
+    except (KeyError, TypeError):
+        return "its real-time figures in session.json are incomplete"
+    if rt.violation:
+        return f"recorded although {rt.violation}"
+    if rt.min_window_sim_wall < min_sim_wall:
+        return (
+            f"the lab ran below real time (sim/wall {rt.min_window_sim_wall:.2f} over a window, "
+            f"bound {min_sim_wall:g})"
+        )
+    return None
+
+
 def load_pairs(
     experts_dir: Path | str,
     session_dir: Path | str,
@@ -252,8 +273,10 @@ def load_pairs(
     *,
     strict: bool = False,
     progress: ProgressFn | None = None,
+    min_sim_wall: float = RealtimeBound().min_sim_wall,
 ) -> LoadedPairs:
-    """Pairs of every labelled session episode with its expert (see the module docstring)."""
+    """Pairs of every labelled session episode with its expert (see the module docstring).
+    Lab episodes whose real-time figures break ``min_sim_wall`` are excluded, saying why."""
     experts = load_expert_set(Path(experts_dir))
     session = _open_session(Path(session_dir), "--session")
     baseline = None
@@ -323,6 +346,10 @@ def load_pairs(
             _check_same_experts(session, experts, entry, ep)
             if not labelled:
                 raise _Skip(f"{entry.status}: {entry.reason or 'no reason given'}")
+            late = realtime_problem(entry, min_sim_wall)
+            if late is not None:
+                success = None  # a label from a run that was not real time does not count
+                raise _Skip(late)
             bag = _read(session, entry)
             _check_identity(session, experts, bag, ep, entry)
             t_s, T = measured_path(bag)

@@ -120,6 +120,11 @@ def evaluate(
         f"session: [bold]{summary.session}[/] · report: {summary.report} ({summary.wall_s:.1f} s)",
         highlight=False,
     )
+    if summary.pending:
+        console.print(
+            f"[yellow]{len(summary.pending)} trial(s) aborted "
+            f"({', '.join(map(str, summary.pending))}): run the same command again to redo them[/]"
+        )
 
 
 def _rate(s: TaskSummary) -> tuple[str, str]:

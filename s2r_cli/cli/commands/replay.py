@@ -76,6 +76,12 @@ def replay(
         )
         return
     console.print(_summary_table(summary))
+    aborted = [e.episode_id for e in summary.results if e.status == "aborted"]
+    if aborted:
+        console.print(
+            f"[yellow]{len(aborted)} episode(s) aborted ({', '.join(map(str, aborted))}): "
+            "run the same command again to redo them[/]"
+        )
 
 
 def _summary_table(summary: ReplaySummary) -> Table:

@@ -68,7 +68,7 @@ def test_late_ticks_in_one_window():
 
 def test_missed_commands_is_a_communication_constraints_violation():
     m = RealtimeMeter(RealtimeBound(max_missed_commands=20))
-    violation, t = run(m, 200, TICK_S, new_command=lambda i: i < 50 or i >= 60 and i % 2 == 0)
+    violation, t = run(m, 200, TICK_S, new_command=lambda i: i < 50 or (i >= 60 and i % 2 == 0))
     assert violation is None  # 10 in a row, then every other: within the bound
     assert m.figures().max_missed_run == 10
     violation, _ = run(m, 30, TICK_S, new_command=False, t0=t)

@@ -3,20 +3,31 @@ PY      ?= python3.11
 VENV    ?= .venv
 BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.s2r-installed
+# openpi's own client in its own venv (it pins numpy<2): tests/test_openpi_client.py runs it.
+# Inside $(VENV), so that git ignores it and removing the venv removes it too.
+OPENPI_VENV  ?= $(VENV)/openpi
+OPENPI_STAMP := $(OPENPI_VENV)/.openpi-client-installed
 DEMO    ?= demo
 N_DEMO  ?= 2
 export MUJOCO_GL ?= egl
 export LP_NUM_THREADS ?= 1
 
-.PHONY: install demo test test-fast lint format bench docs clean
+.PHONY: install openpi-client demo test test-fast lint format bench docs clean
 
-install: $(STAMP)
+install: $(STAMP) $(OPENPI_STAMP)
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
 	$(BIN)/python -m pip install -q -e '.[lerobot,dev]'
 	touch $(STAMP)
+
+openpi-client: $(OPENPI_STAMP)
+
+$(OPENPI_STAMP):
+	test -x $(OPENPI_VENV)/bin/python || $(PY) -m venv $(OPENPI_VENV)
+	$(OPENPI_VENV)/bin/python -m pip install -q 'openpi-client==0.1.2' 'typing_extensions>=4.5'
+	touch $(OPENPI_STAMP)
 
 # The main job on the embedded defaults: experts in PyBullet, calibrate + replay them on the
 # embedded lab (franky -> franky-sim), a sim baseline replay, LeRobot export, gap report.

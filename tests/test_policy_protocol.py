@@ -8,7 +8,9 @@ import pytest
 
 from s2r_cli.errors import PolicyError
 from s2r_cli.policy import protocol
-from s2r_cli.policy.protocol import ProtocolError
+from s2r_cli.policy.base import EpisodeContext
+from s2r_cli.policy.protocol import ProtocolError, RemotePolicyError
+from s2r_cli.tasks import ALL_TASKS, Task
 
 
 def _obs(**overrides: object) -> dict[str, object]:
@@ -191,9 +193,40 @@ def test_check_reply() -> None:
     actions = np.zeros((8, 8), np.float32)
     out = protocol.check_reply({"actions": actions, "server_timing": {"infer_ms": 1.0}})
     assert out.shape == (8, 8) and out.dtype == np.float64
-    with pytest.raises(PolicyError, match="srv: boom"):
+    with pytest.raises(RemotePolicyError, match="srv: boom"):  # a version-1 server's error
         protocol.check_reply({"error": "boom"}, source="srv")
     with pytest.raises(ProtocolError, match=r"\(H, 8\) float"):
         protocol.check_reply({"actions": np.zeros((8, 7))})
     with pytest.raises(ProtocolError, match="no 'actions'"):
         protocol.check_reply({"chunk": actions})
+
+
+def test_error_text_is_one_line() -> None:
+    assert protocol.error_text("bad\n  thing\t here ") == "bad thing here"
+    assert protocol.error_text("  ") == "request refused"
+    assert issubclass(RemotePolicyError, PolicyError)
+
+
+def test_api_key_header_and_check() -> None:
+    assert protocol.auth_header_value("abc") == "Api-Key abc"  # openpi's form
+    assert protocol.check_api_key("A-b_c.1~!") == "A-b_c.1~!"
+    for bad in ("", "a b", "ключ", "x" * 257):
+        with pytest.raises(PolicyError, match="printable ASCII") as info:
+            protocol.check_api_key(bad, "--api-key")
+        assert str(info.value).startswith("--api-key: ")
+        assert not bad or bad not in str(info.value)
+
+
+@pytest.mark.parametrize("task", ALL_TASKS, ids=lambda t: t.name)
+def test_every_instruction_maps_back_to_its_task(task: Task) -> None:
+    context = EpisodeContext.from_prompt(task.instruction)
+    assert context == EpisodeContext(task.name, task.instruction, None)
+    assert EpisodeContext.from_prompt(f"  {task.instruction.upper()}. ") == context
+    assert EpisodeContext.from_prompt(task.name) == context
+
+
+def test_unknown_prompt_lists_the_instructions() -> None:
+    with pytest.raises(PolicyError, match="prompt 'push the green cube' names no task") as info:
+        EpisodeContext.from_prompt("push the green cube")
+    for task in ALL_TASKS:
+        assert repr(task.instruction) in str(info.value)

@@ -9,6 +9,9 @@ evaluation loop. Two additions over openpi:
   it to clear its observation history, a remote policy forwards it to its server.
 * :meth:`Policy.close` releases what the policy holds (a connection, a model); idempotent.
 
+A client that never calls reset (openpi's) still names the task: the ``prompt`` of each request is
+one of the tasks' instructions, and :meth:`EpisodeContext.from_prompt` maps it back.
+
 The observation dict and the reply dict are specified in :mod:`s2r_cli.policy.protocol`.
 """
 
@@ -18,7 +21,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
-from s2r_cli.errors import PolicyError
+from s2r_cli.errors import PolicyError, choices
 
 
 @dataclass(frozen=True)
@@ -33,6 +36,25 @@ class EpisodeContext:
     task: str
     instruction: str
     episode_id: int | None = None
+
+    @classmethod
+    def from_prompt(cls, prompt: str) -> EpisodeContext:
+        """The context of a fresh trial of the task whose instruction ``prompt`` is.
+
+        Case, surrounding whitespace, repeated spaces and a final ``.`` or ``!`` do not matter; the
+        task name itself (``push_left_red``) is accepted too. Raises :class:`PolicyError` listing
+        the valid instructions.
+        """
+        from s2r_cli.tasks import ALL_TASKS
+
+        wanted = " ".join(prompt.lower().split()).rstrip(".! ")
+        for task in ALL_TASKS:
+            if wanted in (task.instruction, task.name):
+                return cls(task=task.name, instruction=task.instruction)
+        raise PolicyError(
+            f"prompt {prompt!r} names no task; expected one of the instructions "
+            f"{choices(t.instruction for t in ALL_TASKS)}"
+        )
 
     def to_message(self) -> dict[str, Any]:
         """Plain msgpack-able dict (sent by :class:`~s2r_cli.policy.client.WebsocketPolicy`)."""

@@ -8,6 +8,12 @@ Which episode: :meth:`ExpertPolicy.reset` with an :class:`EpisodeContext` whose 
 names it. The chunks come from a loader ``episode_id -> (m, k, 8)``; :meth:`from_expert_set`
 builds one over an expert-set folder (:func:`s2r_cli.expert_set.load_expert_set`), loading each
 episode only when it is used.
+
+Without an ``episode_id`` (a context naming only the task, as the policy server makes from the
+``prompt`` for a client that never resets, such as openpi's) the episode is found by its scene,
+when the policy has a scene loader (an expert set has): the episode of the context's task whose
+initial object poses are nearest the next request's ``observation/object_poses/*``, within
+:data:`SCENE_TOLERANCE_M` for every object (a placement by hand on the lab is off by up to ~3 cm).
 """
 
 from __future__ import annotations
@@ -21,9 +27,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from s2r_cli.errors import PolicyError
 from s2r_cli.policy.base import EpisodeContext
-from s2r_cli.policy.protocol import ACTION_DIM
+from s2r_cli.policy.protocol import ACTION_DIM, object_poses_of
 
 ChunkLoader = Callable[[int], ArrayLike]
+#: ``episode_id -> {object name: initial T_base_object (7,)}``.
+SceneLoader = Callable[[int], Mapping[str, ArrayLike]]
+
+#: Largest horizontal offset of an object from its place in the expert episode's scene.
+SCENE_TOLERANCE_M = 0.05
 
 
 class ExpertPolicy:
@@ -31,6 +42,7 @@ class ExpertPolicy:
 
     ``tasks`` (optional) maps episode id to task name; when given, :meth:`reset` refuses a
     context whose task differs (a trial set up for another task than the episode's).
+    ``load_scene`` (optional, with ``tasks``) lets it find an episode by its scene.
     """
 
     def __init__(
@@ -40,8 +52,12 @@ class ExpertPolicy:
         tasks: Mapping[int, str] | None = None,
         chunk_size: int | None = None,
         source: str = "expert",
+        load_scene: SceneLoader | None = None,
     ) -> None:
         self._load = load_chunks
+        self._load_scene = load_scene if tasks is not None else None
+        self._scenes: dict[int, dict[str, NDArray[np.float64]]] = {}
+        self._pending_task: str | None = None  # an episode of this task, to find by its scene
         self._tasks = dict(tasks) if tasks is not None else None
         self._source = source
         self._chunk_size = chunk_size
@@ -65,11 +81,16 @@ class ExpertPolicy:
                 expert_set.load(episode_id, with_images=False).chunks, dtype=np.float64
             )
 
+        def load_scene(episode_id: int) -> dict[str, NDArray[np.float64]]:
+            ep = expert_set.load(episode_id, with_images=False)
+            return dict(zip(ep.object_names, ep.init_object_poses, strict=True))
+
         return cls(
             load,
             tasks=tasks,
             chunk_size=expert_set.config.expert.k_actions,
             source=f"expert set {expert_set.root}",
+            load_scene=load_scene,
         )
 
     @property
@@ -77,22 +98,27 @@ class ExpertPolicy:
         return {"policy": "expert", "action_dim": ACTION_DIM, "chunk_size": self._chunk_size}
 
     def reset(self, context: EpisodeContext | None = None) -> None:
-        self._chunks, self._episode_id, self._t = None, None, 0
+        self._chunks, self._episode_id, self._t, self._pending_task = None, None, 0, None
         if context is None:
             return
         if context.episode_id is None:
-            raise PolicyError(
-                "expert policy: the episode context names no episode_id; the expert oracle can only "
-                "reproduce a trial set up from an expert episode"
-            )
-        eid = context.episode_id
+            if self._load_scene is None:
+                raise PolicyError(
+                    "expert policy: the episode context names no episode_id; the expert oracle can "
+                    "only reproduce a trial set up from an expert episode"
+                )
+            self._pending_task = context.task  # found by the scene of the first request
+            return
+        self._select(context.episode_id, context.task)
+
+    def _select(self, eid: int, task: str) -> None:
         if self._tasks is not None:
             if eid not in self._tasks:
                 raise PolicyError(f"expert policy: {self._source} has no episode {eid}")
-            if self._tasks[eid] != context.task:
+            if self._tasks[eid] != task:
                 raise PolicyError(
                     f"expert policy: episode {eid} of {self._source} is task {self._tasks[eid]!r}, "
-                    f"the trial is {context.task!r}"
+                    f"the trial is {task!r}"
                 )
         try:
             chunks = np.asarray(self._load(eid), dtype=np.float64)
@@ -106,7 +132,55 @@ class ExpertPolicy:
         self._chunks, self._episode_id = chunks, eid
         self._chunk_size = int(chunks.shape[1])
 
+    def _scene(self, eid: int) -> dict[str, NDArray[np.float64]]:
+        if eid not in self._scenes:
+            assert self._load_scene is not None
+            self._scenes[eid] = {
+                name: np.asarray(pose, dtype=np.float64)
+                for name, pose in self._load_scene(eid).items()
+            }
+        return self._scenes[eid]
+
+    def _find_by_scene(self, task: str, obs: Mapping[str, Any]) -> int:
+        """The episode of ``task`` whose initial scene is where ``obs`` has the objects."""
+        poses = object_poses_of(obs)
+        if not poses:
+            raise PolicyError(
+                "expert policy: no episode_id, and the observation has no object poses "
+                "(observation/object_poses/<name>) to find the episode by; only the sim and lab "
+                "backends send them"
+            )
+        assert self._tasks is not None
+        candidates = sorted(eid for eid, t in self._tasks.items() if t == task)
+        if not candidates:
+            raise PolicyError(f"expert policy: {self._source} has no episode of task {task!r}")
+
+        def offset(eid: int) -> float:
+            scene = self._scene(eid)
+            if set(scene) != set(poses):
+                return float("inf")
+            return max(float(np.linalg.norm(scene[n][:2] - poses[n][:2])) for n in poses)
+
+        best = min(candidates, key=offset)
+        off = offset(best)
+        if off > SCENE_TOLERANCE_M:
+            nearest = (
+                f"nearest: episode {best}, {off * 100:.1f} cm off"
+                if np.isfinite(off)
+                else f"its episodes have objects {sorted(self._scene(best))}, "
+                f"the observation {sorted(poses)}"
+            )
+            raise PolicyError(
+                f"expert policy: no episode of task {task!r} in {self._source} starts with the "
+                f"objects where the observation has them ({nearest}; tolerance "
+                f"{SCENE_TOLERANCE_M * 100:.0f} cm)"
+            )
+        return best
+
     def infer(self, obs: Mapping[str, Any]) -> dict[str, Any]:
+        if self._chunks is None and self._pending_task is not None:
+            self._select(self._find_by_scene(self._pending_task, obs), self._pending_task)
+            self._pending_task = None
         if self._chunks is None:
             raise PolicyError(
                 "expert policy: no episode selected; call reset(EpisodeContext(..., episode_id=N)) first"

@@ -6,10 +6,17 @@ environment or a GPU machine with the same client code:
 * On connect the server sends one message, its **metadata** (``protocol``, ``protocol_version``,
   ``policy``, ``action_dim``, ``chunk_size``, ``max_message_bytes``).
 * Each **request** is one observation map (see :func:`check_observation`); each **reply** is
-  ``{"actions": (H, 8) float, "server_timing": {"infer_ms": ...}, ...}`` or ``{"error": "..."}``.
+  ``{"actions": (H, 8) float, "server_timing": {"infer_ms": ...}, ...}``.
+* A request that cannot be served is answered with a **text frame** holding the one-line error
+  message, as openpi's server does (its client raises ``RuntimeError`` with it); unlike openpi's,
+  the s2r server keeps the connection open. Version 1 of this protocol answered with a binary
+  ``{"error": "..."}`` map instead; :func:`check_reply` still reads one.
 * A **control** message ``{"__ctrl__": "reset", "context": {...} | None}`` forwards
   :meth:`~s2r_cli.policy.base.Policy.reset`; the reply is ``{"__ack__": "reset"}``. openpi
-  clients never send it, so they remain compatible.
+  clients never send it, so they remain compatible (the server then starts episodes by itself,
+  see :mod:`s2r_cli.policy.server`).
+* With an API key, the server accepts only WebSocket handshakes carrying openpi's header
+  ``Authorization: Api-Key <key>`` (:data:`AUTH_HEADER`, :func:`auth_header_value`).
 
 Arrays are encoded as openpi's ``msgpack_numpy`` does: a map ``{b"__ndarray__": True, b"data":
 raw bytes (C order), b"dtype": dtype.str, b"shape": [...]}``; numpy scalars as
@@ -32,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from s2r_cli.errors import PolicyError, choices
 
 PROTOCOL_NAME = "s2r-policy"
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2  # 2: errors as text frames, API key
 
 #: Default limit for one message, either direction. A 1000x1000 RGB frame is 3 MB.
 DEFAULT_MAX_MESSAGE_BYTES = 32 * 1024 * 1024
@@ -50,6 +57,11 @@ OBJECT_POSES_PREFIX = "observation/object_poses/"
 
 STATE_DIM = 8  # measured TCP pose (x, y, z, qx, qy, qz, qw) + measured gripper width (m)
 JOINTS_DIM = 7
+
+AUTH_HEADER = "Authorization"
+AUTH_SCHEME = "Api-Key"
+#: The environment variable holding the API key, for ``s2r serve-policy`` and the ws:// client.
+API_KEY_ENV = "S2R_API_KEY"
 
 CTRL_KEY = "__ctrl__"
 ACK_KEY = "__ack__"
@@ -70,6 +82,10 @@ VALID_OBSERVATION_KEYS = (
 
 class ProtocolError(PolicyError):
     """A message is not valid msgpack, too large, or does not follow the request/reply schema."""
+
+
+class RemotePolicyError(PolicyError):
+    """The policy server answered a request with an error (it received it and refused it)."""
 
 
 # --- encoding ---------------------------------------------------------------------------------
@@ -314,16 +330,33 @@ def check_actions(
 def check_reply(
     reply: object, action_dim: int = ACTION_DIM, source: str = "policy"
 ) -> NDArray[np.float64]:
-    """The action chunk of a reply; an ``{"error": ...}`` reply raises :class:`PolicyError`."""
+    """The action chunk of a reply; a version-1 ``{"error": ...}`` reply raises
+    :class:`RemotePolicyError`."""
     if not isinstance(reply, Mapping):
         raise ProtocolError(f"{source}: expected a reply map, got {_describe(reply)}")
-    if "error" in reply:
-        raise PolicyError(f"{source}: {reply['error']}")
+    if "error" in reply:  # a protocol-version-1 server's error reply
+        raise RemotePolicyError(f"{source}: {reply['error']}")
     if "actions" not in reply:
         raise ProtocolError(f"{source}: reply has no 'actions' (keys: {sorted(map(str, reply))})")
     return check_actions(reply["actions"], action_dim, f"{source} reply")
 
 
-def error_reply(message: str) -> dict[str, str]:
-    """The reply to a request that could not be served."""
-    return {"error": message}
+def error_text(message: str) -> str:
+    """The text frame answering a request that could not be served: the message on one line."""
+    return " ".join(message.split()) or "request refused"
+
+
+def auth_header_value(api_key: str) -> str:
+    """The value of the :data:`AUTH_HEADER` header that carries ``api_key`` (openpi's form)."""
+    return f"{AUTH_SCHEME} {api_key}"
+
+
+def check_api_key(api_key: str, what: str = "API key") -> str:
+    """``api_key`` if it can travel in an HTTP header: 1 to 256 printable ASCII characters, no
+    spaces. The message never contains the key itself."""
+    if not 1 <= len(api_key) <= 256 or not all(33 <= ord(c) <= 126 for c in api_key):
+        raise PolicyError(
+            f"{what}: expected 1 to 256 printable ASCII characters without spaces, got "
+            f"{len(api_key)} characters that are not (the key itself is not shown)"
+        )
+    return api_key

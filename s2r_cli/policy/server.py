@@ -3,46 +3,220 @@
 One WebSocket server (the ``websockets`` library's threaded, synchronous implementation): a
 thread per connection, one lock around the policy (models are rarely thread-safe). Per
 connection: send the metadata, then answer each binary msgpack request with a reply. A request
-that cannot be served (not msgpack, not an observation, too large, the policy raised) gets an
-``{"error": "..."}`` reply and the connection stays open; the server never stops because of a
-request.
+that cannot be served (not msgpack, not an observation, too large, an unknown prompt, the policy
+raised) is answered with a **text frame** holding the one-line error, as openpi's server does (so
+openpi's client raises ``RuntimeError`` with it), and the connection stays open; the server never
+stops because of a request.
 
 Two size limits: a request above ``max_message_bytes`` is read and answered with an error; one
 above the transport limit (twice that) is not even read: the connection is closed with code 1009
 (message too big), the server keeps serving the other connections and new ones.
 
-Binds 127.0.0.1 unless told otherwise. ``GET /healthz`` answers ``OK`` (as openpi's server).
+**Who may connect.** Binds 127.0.0.1 unless told otherwise. Any other address than a loopback one
+(``127.0.0.0/8``, ``::1``, ``localhost``; a host name is not resolved, so it counts as
+non-loopback) is refused without an API key (:class:`ExposedServerError`, before any socket
+opens). With a key, every WebSocket handshake must carry openpi's header ``Authorization: Api-Key
+<key>``: a missing one is answered with HTTP 401, a wrong one with 403, before anything of the
+connection is decoded (keys compared with :func:`hmac.compare_digest`). ``GET /healthz`` answers
+``OK`` without a key (as openpi's server; it tells nothing but that the server is up). The key is
+never logged (nor is the websockets library's debug log of the request headers emitted).
+
+**Episodes without reset.** s2r's client sends a reset control message with the episode context
+at the start of every trial; openpi's client never does. For a connection that has not sent one,
+the server starts an episode by itself — ``policy.reset(EpisodeContext.from_prompt(prompt))``, the
+task from the request's ``prompt`` (one of the tasks' instructions; another prompt gets an error
+listing them) — before a request that
+
+1. is the connection's first, or comes after the policy served another connection (one policy
+   holds one episode);
+2. has another ``prompt`` than the connection's previous request;
+3. shows another scene (:func:`scene_change`): the object poses (``observation/object_poses/*``,
+   sent by ``sim``/``lab``) name other objects than the previous request's, or an object moved
+   more than :data:`OBJECT_MOVED_M` although the hand (the TCP, from ``observation/state``, on its
+   straight path since the previous request) stayed farther than :data:`REACH_M` from it: the arm
+   cannot have moved it, the world was reset. Without object poses (``fr3``) only 1 and 2 apply:
+   start each episode on a new connection or with a new prompt.
+
+Once a connection sends a reset, the server leaves its episodes to it.
 """
 
 from __future__ import annotations
 
+import hmac
 import http
+import ipaddress
 import logging
 import threading
 import time
 import traceback
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 from websockets.sync.server import Server, ServerConnection, serve
 
-from s2r_cli.errors import PolicyError
+from s2r_cli.errors import InputError, PolicyError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext, Policy
 from s2r_cli.policy.spec import PolicyResources, make_policy
 
 log = logging.getLogger(__name__)
+#: The websockets library's log for the server: its DEBUG records show request headers, the API
+#: key among them, so it stops at INFO whatever the root logger's level.
+_ws_log = logging.getLogger(f"{__name__}.websockets")
+_ws_log.setLevel(logging.INFO)
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
 
 
-def _health_check(connection: ServerConnection, request: Request) -> Response | None:
-    if request.path == "/healthz":
-        return connection.respond(http.HTTPStatus.OK, "OK\n")
+#: An object that moved less than this between two requests did not move (noise, settling).
+OBJECT_MOVED_M = 0.02
+#: The hand moves an object only when its TCP passes within this distance of it.
+REACH_M = 0.10
+
+
+class ExposedServerError(InputError):
+    """A server on a non-loopback address was asked for without an API key."""
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` is a loopback address (``127.0.0.0/8``, ``::1``) or ``localhost``.
+
+    Host names other than ``localhost`` are not resolved: they count as non-loopback.
+    """
+    if host.strip().lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip().strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def check_exposure(host: str, api_key: str | None) -> None:
+    """Refuse to serve on a non-loopback ``host`` without an API key (nothing is bound here)."""
+    if api_key is None and not is_loopback(host):
+        raise ExposedServerError(
+            f"--host {host!r} is not a loopback address: serving beyond this machine needs an "
+            f"API key (--api-key or {protocol.API_KEY_ENV}); expected 127.0.0.1, ::1 or localhost "
+            "without one"
+        )
+
+
+Handshake = Callable[[ServerConnection, Request], Response | None]
+
+
+def _auth_problem(values: Sequence[str], expected: bytes) -> tuple[http.HTTPStatus, str] | None:
+    """Why the ``Authorization`` header values do not carry the key (``None``: they do)."""
+    if not values:
+        return (
+            http.HTTPStatus.UNAUTHORIZED,
+            f"missing API key: send the header '{protocol.AUTH_HEADER}: {protocol.AUTH_SCHEME} <key>'",
+        )
+    if len(values) > 1:
+        return http.HTTPStatus.UNAUTHORIZED, f"{len(values)} Authorization headers, expected one"
+    scheme, _, given = values[0].strip().partition(" ")
+    if scheme.lower() != protocol.AUTH_SCHEME.lower():
+        return (
+            http.HTTPStatus.UNAUTHORIZED,
+            f"Authorization scheme {scheme[:20]!r} is not supported; expected "
+            f"'{protocol.AUTH_SCHEME} <key>'",
+        )
+    if not hmac.compare_digest(given.strip().encode("utf-8", "replace"), expected):
+        return http.HTTPStatus.FORBIDDEN, "wrong API key"
     return None
+
+
+def _handshake(api_key: str | None) -> Handshake:
+    """``process_request``: the health check, then (with a key) the key check."""
+    expected = None if api_key is None else api_key.encode("ascii")
+
+    def process_request(connection: ServerConnection, request: Request) -> Response | None:
+        if request.path == "/healthz":
+            return connection.respond(http.HTTPStatus.OK, "OK\n")
+        if expected is None:
+            return None
+        problem = _auth_problem(request.headers.get_all(protocol.AUTH_HEADER), expected)
+        if problem is None:
+            return None
+        status, reason = problem
+        log.warning("refused connection from %s: %s", connection.remote_address, reason)
+        response = connection.respond(status, reason + "\n")
+        if status == http.HTTPStatus.UNAUTHORIZED:
+            response.headers["WWW-Authenticate"] = protocol.AUTH_SCHEME
+        return response
+
+    return process_request
+
+
+# --- episodes of clients that never send reset ---------------------------------------------------
+
+
+def _distance_to_segment(
+    p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
+) -> float:
+    ab = b - a
+    s = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
+    return float(np.linalg.norm(p - (a + s * ab)))
+
+
+def scene_change(
+    tcp_before: NDArray[np.float64],
+    poses_before: Mapping[str, NDArray[np.float64]],
+    tcp_now: NDArray[np.float64],
+    poses_now: Mapping[str, NDArray[np.float64]],
+) -> str | None:
+    """Why the world of the current request is not the previous request's continued (``None``:
+    it is). Positions in metres, base frame; poses ``(7,)``, TCP positions ``(3,)``."""
+    if set(poses_before) != set(poses_now):
+        return f"the objects changed from {sorted(poses_before)} to {sorted(poses_now)}"
+    for name in sorted(poses_now):
+        before, now = poses_before[name][:3], poses_now[name][:3]
+        moved = float(np.linalg.norm(now - before))
+        if moved <= OBJECT_MOVED_M:
+            continue
+        reach = min(
+            _distance_to_segment(before, tcp_before, tcp_now),
+            _distance_to_segment(now, tcp_before, tcp_now),
+        )
+        if reach > REACH_M:
+            return (
+                f"object {name!r} moved {moved * 100:.1f} cm while the hand stayed "
+                f"{reach * 100:.1f} cm away"
+            )
+    return None
+
+
+class EpisodeTracker:
+    """One connection's episode, as the server sees it (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self.explicit = False  # the client sent a reset: it manages its episodes
+        self._last: tuple[str, NDArray[np.float64], dict[str, NDArray[np.float64]]] | None = None
+
+    def new_episode(self, obs: Mapping[str, Any], *, policy_elsewhere: bool) -> str | None:
+        """Why the checked observation ``obs`` starts a new episode (``None``: it does not)."""
+        if self.explicit:
+            return None
+        if self._last is None:
+            return "first request of the connection"
+        if policy_elsewhere:
+            return "the policy served another connection since the last request"
+        prompt, tcp, poses = self._last
+        if obs[protocol.PROMPT_KEY] != prompt:
+            return f"the prompt changed from {prompt!r}"
+        return scene_change(tcp, poses, _tcp(obs), protocol.object_poses_of(obs))
+
+    def seen(self, obs: Mapping[str, Any]) -> None:
+        """Record ``obs`` as the latest request of the current episode."""
+        self._last = (obs[protocol.PROMPT_KEY], _tcp(obs), protocol.object_poses_of(obs))
+
+
+def _tcp(obs: Mapping[str, Any]) -> NDArray[np.float64]:
+    return np.asarray(obs[protocol.STATE_KEY][:3], dtype=np.float64)
 
 
 class PolicyServer:
@@ -50,6 +224,8 @@ class PolicyServer:
 
     ``port=0`` lets the OS choose (read :attr:`port` after :meth:`start`). Use :meth:`start` /
     :meth:`stop` (or ``with``) to run it in a background thread, :meth:`serve_forever` to block.
+    ``api_key``: the key every client must send (required for a non-loopback ``host``; checked
+    here, before anything is bound).
     """
 
     def __init__(
@@ -58,14 +234,20 @@ class PolicyServer:
         host: str = DEFAULT_HOST,
         port: int = DEFAULT_PORT,
         max_message_bytes: int = protocol.DEFAULT_MAX_MESSAGE_BYTES,
+        api_key: str | None = None,
     ) -> None:
         if max_message_bytes < 1:
             raise PolicyError(f"max_message_bytes must be >= 1, got {max_message_bytes}")
+        if api_key is not None:
+            protocol.check_api_key(api_key)
+        check_exposure(host, api_key)
         self._policy = policy
         self._host = host
         self._requested_port = port
         self._max_bytes = max_message_bytes
+        self._api_key = api_key
         self._lock = threading.Lock()
+        self._owner: EpisodeTracker | None = None  # whose episode the policy holds
         self._server: Server | None = None
         self._thread: threading.Thread | None = None
         self.metadata: dict[str, Any] = {
@@ -88,13 +270,19 @@ class PolicyServer:
                 self._requested_port,
                 max_size=2 * self._max_bytes,
                 compression=None,
-                process_request=_health_check,
+                process_request=_handshake(self._api_key),
+                logger=_ws_log,
             )
         except OSError as exc:
             raise PolicyError(
                 f"cannot listen on {self._host}:{self._requested_port}: {exc.strerror or exc}"
             ) from exc
-        log.info("policy server %r listening on %s", self.metadata.get("policy"), self.uri)
+        log.info(
+            "policy server %r listening on %s (%s)",
+            self.metadata.get("policy"),
+            self.uri,
+            "API key required" if self.requires_api_key else "no API key",
+        )
         return self._server
 
     @property
@@ -103,6 +291,10 @@ class PolicyServer:
         if self._server is None:
             return self._requested_port
         return int(self._server.socket.getsockname()[1])
+
+    @property
+    def requires_api_key(self) -> bool:
+        return self._api_key is not None
 
     @property
     def uri(self) -> str:
@@ -148,31 +340,39 @@ class PolicyServer:
     def _handle(self, ws: ServerConnection) -> None:
         peer = ws.remote_address
         log.info("connection from %s", peer)
+        episodes = EpisodeTracker()
         try:
             ws.send(self._metadata_msg)
             prev_total_ms: float | None = None
             while True:
                 message = ws.recv()
                 t0 = time.perf_counter()
-                reply = self._serve_one(message, prev_total_ms)
-                ws.send(reply)
+                reply = self._serve_one(message, prev_total_ms, episodes, peer)
+                ws.send(reply)  # bytes: a binary frame; str (an error): a text frame
                 prev_total_ms = (time.perf_counter() - t0) * 1000.0
         except ConnectionClosed as exc:
             log.info("connection from %s closed (%s)", peer, exc)
 
-    def _serve_one(self, message: str | bytes, prev_total_ms: float | None) -> bytes:
-        """One reply (packed); never raises for a bad request."""
+    def _serve_one(
+        self,
+        message: str | bytes,
+        prev_total_ms: float | None,
+        episodes: EpisodeTracker,
+        peer: object,
+    ) -> bytes | str:
+        """One reply: packed bytes, or the error as text; never raises for a bad request."""
         try:
             if isinstance(message, str):
                 raise protocol.ProtocolError("expected a binary msgpack message, got a text frame")
             request = protocol.unpack(message, self._max_bytes)
             if protocol.is_control(request):
-                return protocol.pack(self._control(request))
+                return protocol.pack(self._control(request, episodes))
             obs = protocol.check_observation(request)
-            t_infer = time.perf_counter()
             with self._lock:
+                self._start_episode_if_new(obs, episodes, peer)
+                t_infer = time.perf_counter()
                 result = self._policy.infer(obs)
-            infer_ms = (time.perf_counter() - t_infer) * 1000.0
+                infer_ms = (time.perf_counter() - t_infer) * 1000.0
             if not isinstance(result, Mapping):
                 raise PolicyError(
                     f"policy returned {type(result).__name__}, expected a map with 'actions'"
@@ -186,14 +386,24 @@ class PolicyServer:
             return protocol.pack(reply)
         except PolicyError as exc:
             log.warning("request refused: %s", exc)
-            return protocol.pack(protocol.error_reply(str(exc)))
+            return protocol.error_text(str(exc))
         except Exception as exc:  # a bug in the policy must not take the server down
             log.error("policy failed:\n%s", traceback.format_exc())
-            return protocol.pack(
-                protocol.error_reply(f"policy failed: {type(exc).__name__}: {exc}")
-            )
+            return protocol.error_text(f"policy failed: {type(exc).__name__}: {exc}")
 
-    def _control(self, request: Mapping[str, Any]) -> dict[str, Any]:
+    def _start_episode_if_new(
+        self, obs: Mapping[str, Any], episodes: EpisodeTracker, peer: object
+    ) -> None:
+        """For a client that never sends reset; holds the policy lock."""
+        reason = episodes.new_episode(obs, policy_elsewhere=self._owner is not episodes)
+        if reason is not None:
+            context = EpisodeContext.from_prompt(obs[protocol.PROMPT_KEY])
+            self._policy.reset(context)
+            log.info("%s: new episode of %s (%s)", peer, context.task, reason)
+        episodes.seen(obs)
+        self._owner = episodes
+
+    def _control(self, request: Mapping[str, Any], episodes: EpisodeTracker) -> dict[str, Any]:
         ctrl = request.get(protocol.CTRL_KEY)
         if ctrl != protocol.CTRL_RESET:
             raise protocol.ProtocolError(
@@ -203,6 +413,8 @@ class PolicyServer:
         context = None if raw is None else EpisodeContext.from_message(raw)
         with self._lock:
             self._policy.reset(context)
+            episodes.explicit = True
+            self._owner = episodes
         return {protocol.ACK_KEY: protocol.CTRL_RESET}
 
 
@@ -212,12 +424,14 @@ def serve_policy(
     port: int = DEFAULT_PORT,
     resources: PolicyResources | None = None,
     max_message_bytes: int = protocol.DEFAULT_MAX_MESSAGE_BYTES,
+    api_key: str | None = None,
 ) -> None:
     """``s2r serve-policy``: build the policy a SPEC names and serve it until interrupted."""
+    check_exposure(host, api_key)
     policy = make_policy(spec, resources)
     try:
         PolicyServer(
-            policy, host=host, port=port, max_message_bytes=max_message_bytes
+            policy, host=host, port=port, max_message_bytes=max_message_bytes, api_key=api_key
         ).serve_forever()
     finally:
         policy.close()

@@ -14,7 +14,7 @@ nothing and imports neither torch nor lerobot.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from s2r_cli.config import Config
@@ -42,7 +42,8 @@ class PolicyResources:
     ``expert_set``: the expert-set folder (``expert``); ``config``: the run's configuration
     (``scripted`` plans with its expert, task and scene sections; ``None``: defaults);
     ``device``: torch device for a LeRobot policy (``None``: the checkpoint's, or what is
-    available); ``open_timeout_s`` / ``infer_timeout_s`` for a server.
+    available); ``open_timeout_s`` / ``infer_timeout_s`` / ``api_key`` for a server (``api_key``
+    ``None``: the ``S2R_API_KEY`` environment variable, if set).
     """
 
     expert_set: Path | None = None
@@ -50,6 +51,7 @@ class PolicyResources:
     device: str | None = None
     open_timeout_s: float = 5.0
     infer_timeout_s: float = 120.0
+    api_key: str | None = field(default=None, repr=False)  # never printed
 
 
 VALID_FORMS = ("expert", "scripted", "lerobot:DIR", "ws://HOST:PORT")
@@ -100,7 +102,10 @@ def _build_ws(spec: PolicySpec, res: PolicyResources) -> Policy:
     from s2r_cli.policy.client import WebsocketPolicy
 
     return WebsocketPolicy(
-        spec.arg, open_timeout_s=res.open_timeout_s, infer_timeout_s=res.infer_timeout_s
+        spec.arg,
+        open_timeout_s=res.open_timeout_s,
+        infer_timeout_s=res.infer_timeout_s,
+        api_key=res.api_key,
     )
 
 

@@ -591,6 +591,7 @@ def evaluate_policy(
     stop_on_success: bool | None = None,
     guide: bool | None = None,
     device: str | None = None,
+    api_key: str | None = None,
 ) -> EvaluationSummary:
     """Evaluate a policy (a SPEC, or a :class:`Policy` object) closed-loop; see the module doc.
 
@@ -622,7 +623,7 @@ def evaluate_policy(
     policy: Policy = (
         make_policy(
             policy_spec,
-            PolicyResources(expert_set=experts_dir, config=config, device=device),
+            PolicyResources(expert_set=experts_dir, config=config, device=device, api_key=api_key),
         )
         if isinstance(policy_spec, str)
         else policy_spec

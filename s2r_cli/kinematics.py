@@ -2,7 +2,7 @@
 
 The chain comes from the FR3 URDF that ``franky-sim`` ships (``franky_sim/assets/fr3.urdf``),
 reduced to the seven arm joints (the fingers are locked). Its joint *limits* are not used: the
-URDF's differ from franka_description, so the limits below are the DESIGN.md table.
+URDF's differ from franka_description, so the limits below are the table of docs/ARCHITECTURE.md.
 
 The TCP is the hand TCP: flange (``fr3_link8``) + ``tcp_offset_m`` along the flange z axis, rotated
 ``tcp_yaw_rad`` about it. With the defaults (0.1034 m, -pi/4) it is the URDF's ``fr3_hand_tcp``
@@ -47,7 +47,7 @@ def _frozen(values: list[float]) -> Array:
 
 #: Ready pose, rad (franka_description / franky).
 READY_Q_RAD = _frozen([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4])
-#: FR3 joint limits, rad, and velocity limits, rad/s (franka_description; DESIGN.md).
+#: FR3 joint limits, rad, and velocity limits, rad/s (franka_description; docs/ARCHITECTURE.md).
 Q_MIN_RAD = _frozen([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159])
 Q_MAX_RAD = _frozen([2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159])
 DQ_MAX_RAD_S = _frozen([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])

@@ -67,7 +67,7 @@ def _save(policy: Any, cfg: Any, stats: dict[str, Any], folder: Path) -> Path:
 
 
 def make_tiny_act(folder: Path, action_dim: int = 8) -> Path:
-    """The tiny offline ACT of DESIGN.md (no pretrained backbone, dim_model 64, one layer each),
+    """The tiny offline ACT (docs/ARCHITECTURE.md) (no pretrained backbone, dim_model 64, one layer each),
     with the features of an ``s2r export-lerobot`` dataset (one named camera, state, joints)."""
     from lerobot.policies.act.configuration_act import ACTConfig
     from lerobot.policies.act.modeling_act import ACTPolicy

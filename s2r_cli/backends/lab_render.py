@@ -1,6 +1,6 @@
 """The lab's camera: MuJoCo offscreen rendering in a helper process, one frame on request.
 
-Why a separate process, and only on demand (measured in DESIGN.md on this 2-core machine): a
+Why a separate process, and only on demand (measured on this 2-core machine: docs/ARCHITECTURE.md, "The lab"): a
 render thread inside the franky-sim server process slows the simulation several-fold (the
 server loop is Python: GIL contention), and even a separate process rendering continuously
 steals the CPU the 1 kHz loop needs. So the renderer sleeps until asked, draws the scene at the

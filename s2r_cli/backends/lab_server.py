@@ -148,7 +148,7 @@ def _throttle_gripper_state(server: Any, every_n: int) -> None:
         gs.send_state = throttled
 
 
-#: joint velocity bound for the feed-forward estimate (FR3 dq_max, DESIGN.md)
+#: joint velocity bound for the feed-forward estimate (FR3 dq_max, docs/ARCHITECTURE.md)
 _DQ_MAX = np.array([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
 
 

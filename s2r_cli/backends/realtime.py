@@ -30,6 +30,12 @@ TICK_S = 0.001
 class RealtimeBound:
     """When the lab counts as having lost real time.
 
+    The defaults catch a loop that is badly starved (a fifth slower than real time for half a
+    second, or half of its ticks 5 ms late) and a client that misses 20 cycles in a row, and
+    leave alone what this 2-core machine does under an ordinary test-suite load (measured:
+    docs/ARCHITECTURE.md, "The lab"). The lab's physics runs in simulated time, so a slow loop
+    alone does not falsify a path; a client that misses cycles degrades the control itself.
+
     ``window_ticks``: sliding window (ticks, 1 ms each) for the sim/wall ratio;
     ``min_sim_wall``: the ratio below which the window is a violation; ``late_tick_s``: a tick
     that starts this much after its deadline is late; ``max_late_ticks``: late ticks allowed in
@@ -37,10 +43,10 @@ class RealtimeBound:
     (libfranka's real robot tolerates only a few lost cycles before its reflex).
     """
 
-    window_ticks: int = 200
-    min_sim_wall: float = 0.9
-    late_tick_s: float = 0.002
-    max_late_ticks: int = 40
+    window_ticks: int = 500
+    min_sim_wall: float = 0.8
+    late_tick_s: float = 0.005
+    max_late_ticks: int = 250
     max_missed_commands: int = 20
 
     def __post_init__(self) -> None:

@@ -1,6 +1,6 @@
 """The gap engine: :class:`PairInput` list in, :class:`GapReport` out (no file formats here).
 
-Per pair (DESIGN.md "Metrics"): both curves are resampled by arc length to ``spacing_m``; each is
+Per pair (docs/ARCHITECTURE.md, "Metrics"): both curves are resampled by arc length to ``spacing_m``; each is
 split into phases by its own heights; per phase, the discrete Fréchet distance between the two
 phase curves, and the mean distance from the measured points to the nearest segment of the
 *whole* sim target path (a measured point near the threshold is compared with the path, not with

@@ -1,4 +1,4 @@
-"""Path metrics for the sim-to-real gap (DESIGN.md, "Metrics").
+"""Path metrics for the sim-to-real gap (docs/ARCHITECTURE.md, "Metrics").
 
 Curves are ``(n, d)`` float arrays of points (positions in metres for the gap-report). Every
 function validates its input and raises :class:`MetricsError` (an :class:`~s2r_cli.errors.S2RError`)

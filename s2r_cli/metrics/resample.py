@@ -4,7 +4,7 @@ Discrete metrics (Fréchet, mean deviation over points) depend on where the vert
 path against a 100 Hz recording inflates Fréchet by up to half the longest target segment, and a
 robot pausing at a gripper change puts hundreds of samples on one spot. Resampling both curves at
 the same arc-length spacing makes the metrics a property of the *paths* and not of the sampling
-rates (DESIGN.md, "Metrics").
+rates (docs/ARCHITECTURE.md, "Metrics").
 
 The new vertices are at equal arc-length steps ``L / ceil(L / spacing) <= spacing`` along the
 polyline, endpoints kept exactly. Repeated consecutive points (a robot standing still) are

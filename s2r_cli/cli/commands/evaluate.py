@@ -22,6 +22,7 @@ from s2r_cli.cli.common import (
     progress,
 )
 from s2r_cli.evaluate import EvaluationSummary, TaskSummary, evaluate_policy
+from s2r_cli.policy.protocol import API_KEY_ENV
 
 
 def evaluate(
@@ -77,6 +78,16 @@ def evaluate(
         str | None,
         typer.Option(help="torch device of a lerobot: policy (cpu, cuda).", show_default=False),
     ] = None,
+    api_key: Annotated[
+        str | None,
+        typer.Option(
+            "--api-key",
+            envvar=API_KEY_ENV,
+            help="Key sent to a ws:// policy server as 'Authorization: Api-Key <key>'. Prefer "
+            "the environment variable: a command line is visible to other users.",
+            show_default=False,
+        ),
+    ] = None,
     resume: SessionResumeOpt = False,
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
@@ -113,7 +124,7 @@ def evaluate(
             policy, backend, cfg, tasks, trials, out, seed, BackendOptions(robot_ip, camera),
             experts, shown.on_event, lambda r: shown.on_result(r.episode_id, r.status, f"trial {r.task}"),
             shown.on_start,
-            stop_on_success=stop_on_success, guide=guide, device=device,
+            stop_on_success=stop_on_success, guide=guide, device=device, api_key=api_key or None,
         )  # fmt: skip
     console.print(_summary_table(summary))
     console.print(

@@ -11,12 +11,11 @@ from s2r_cli.session import EpisodeEntry
 
 
 def run(meter: RealtimeMeter, n: int, dt_wall_s: float, *, motion=True, new_command=True, t0=0.0):
-    """``n`` ticks, each starting ``dt_wall_s`` after the previous, on its deadline (the loop
-    keeps absolute deadlines: a slow loop starts each tick on time relative to the last)."""
+    """``n`` ticks, each starting ``dt_wall_s`` after the previous."""
     out = None
     for i in range(n):
         t = t0 + i * dt_wall_s
-        v = meter.tick(t, t, motion, new_command(i) if callable(new_command) else new_command)
+        v = meter.tick(t, motion, new_command(i) if callable(new_command) else new_command)
         out = out or v  # the first violation; every tick still counts
     return out, t0 + n * dt_wall_s
 
@@ -53,17 +52,26 @@ def test_slow_window_outside_motion_is_recorded_not_a_violation():
     assert problem is not None and "below real time (sim/wall 0.67" in problem
 
 
-def test_late_ticks_in_one_window():
-    b = RealtimeBound(window_ticks=100, late_tick_s=0.002, max_late_ticks=5)
+def test_stalls_in_one_window():
+    b = RealtimeBound(window_ticks=100, min_sim_wall=0.5, late_tick_s=0.005, max_late_ticks=5)
     m = RealtimeMeter(b)
-    for i in range(100):  # on time
-        m.tick(i * TICK_S, i * TICK_S, True, True)
-    out = None
-    for i in range(100, 110):  # each starts 3 ms after its deadline, the ratio stays ~1
-        v = m.tick(i * TICK_S + 0.003, i * TICK_S, True, True)
+    t, out = 0.0, None
+    for i in range(300):  # every 20th tick comes 6 ms after the previous one: 5 stalls / window
+        t += 0.006 if i % 20 == 19 else TICK_S
+        out = out or m.tick(t, True, True)
+    assert out is None and m.figures().late_ticks == 15
+    assert m.figures().max_late_s == pytest.approx(0.006)
+    for i in range(20):  # now every 4th: more than 5 in a window
+        t += 0.006 if i % 4 == 3 else TICK_S
+        v = m.tick(t, True, True)
         out = out or v
-    assert out is not None and "ticks late by >= 2 ms" in out
-    assert m.figures().late_ticks == 10 and m.figures().max_late_s == pytest.approx(0.003)
+    assert out is not None and "stalls of >= 5 ms within 100 ms (bound 5)" in out
+
+
+def test_a_loop_behind_its_schedule_at_the_right_rate_is_not_late():
+    m = RealtimeMeter(RealtimeBound(window_ticks=100))
+    violation, _ = run(m, 1000, TICK_S, t0=0.5)  # whatever offset: 1 ms apart
+    assert violation is None and m.figures().late_ticks == 0
 
 
 def test_missed_commands_is_a_communication_constraints_violation():

@@ -270,7 +270,7 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
             ticks += 1
             in_motion = rs.current_motion_id > 0
             new_command = bool(rs._FrankaRobotServer__has_new_command)
-            if meter.tick(t_tick, deadline, in_motion, new_command) and options.abort_on_violation:
+            if meter.tick(t_tick, in_motion, new_command) and options.abort_on_violation:
                 rs.stop_motion()  # the Move is preempted: franky raises on the client
             while pipe_ready and conn.poll():
                 try:

@@ -31,22 +31,24 @@ class RealtimeBound:
     """When the lab counts as having lost real time.
 
     The defaults catch a loop that is badly starved (a fifth slower than real time for half a
-    second, or half of its ticks 5 ms late) and a client that misses 20 cycles in a row, and
+    second, or stalled 5 ms or more 25 times within it) and a client that misses 20 cycles in a row, and
     leave alone what this 2-core machine does under an ordinary test-suite load (measured:
     docs/ARCHITECTURE.md, "The lab"). The lab's physics runs in simulated time, so a slow loop
     alone does not falsify a path; a client that misses cycles degrades the control itself.
 
     ``window_ticks``: sliding window (ticks, 1 ms each) for the sim/wall ratio;
     ``min_sim_wall``: the ratio below which the window is a violation; ``late_tick_s``: a tick
-    that starts this much after its deadline is late; ``max_late_ticks``: late ticks allowed in
-    one window; ``max_missed_commands``: consecutive motion ticks without a new client command
-    (libfranka's real robot tolerates only a few lost cycles before its reflex).
+    that starts this long after the previous one is late (a stall: the client saw no state for
+    that long; a loop that runs at the right rate behind its schedule is not late);
+    ``max_late_ticks``: late ticks allowed in one window; ``max_missed_commands``: consecutive
+    motion ticks without a new client command (libfranka's real robot tolerates only a few lost
+    cycles before its reflex).
     """
 
     window_ticks: int = 500
     min_sim_wall: float = 0.8
     late_tick_s: float = 0.005
-    max_late_ticks: int = 250
+    max_late_ticks: int = 25
     max_missed_commands: int = 20
 
     def __post_init__(self) -> None:
@@ -61,8 +63,8 @@ class RealtimeFigures:
     """The loop's figures over one span (an episode): what is stored with every lab episode.
 
     ``sim_wall``: simulated / wall seconds over the span; ``min_window_sim_wall``: the worst
-    sliding window; ``late_ticks``: ticks that started ``late_tick_s`` or more after their
-    deadline; ``max_late_s``: the worst lateness; ``motion_ticks``: ticks inside robot motions;
+    sliding window; ``late_ticks``: ticks that started ``late_tick_s`` or more after the
+    previous one; ``max_late_s``: the longest such stall; ``motion_ticks``: ticks inside robot motions;
     ``missed_commands``: motion ticks without a new client command, ``max_missed_run`` the
     longest run of them; ``violation``: the first violation of the bound, or ``None``;
     ``stale_commands``: client commands the lab dropped because they answered a state from
@@ -93,8 +95,8 @@ class RealtimeFigures:
 class RealtimeMeter:
     """Per-tick bookkeeping of the loop against a :class:`RealtimeBound`.
 
-    Call :meth:`tick` once per tick with the wall time the tick started, its deadline, whether a
-    robot motion is running and whether the client sent a new command. It returns the violation
+    Call :meth:`tick` once per tick with the wall time the tick started, whether a robot motion
+    is running and whether the client sent a new command. It returns the violation
     (one line) the first time the bound is broken inside a motion, else ``None``.
     """
 
@@ -119,16 +121,14 @@ class RealtimeMeter:
         self._max_run = 0
         self.violation: str | None = None
 
-    def tick(
-        self, start_s: float, deadline_s: float, in_motion: bool, new_command: bool
-    ) -> str | None:
+    def tick(self, start_s: float, in_motion: bool, new_command: bool) -> str | None:
         b, i = self.bound, self._n % self.bound.window_ticks
-        lateness = start_s - deadline_s
-        late = 1 if lateness >= b.late_tick_s else 0
+        gap = start_s - self._last if self._n else 0.0
+        late = 1 if gap >= b.late_tick_s else 0
         self._late += late
         self._late_in_window += late - self._late_ring[i]
         self._late_ring[i] = late
-        self._max_late = max(self._max_late, lateness)
+        self._max_late = max(self._max_late, gap)
         window_ratio = float("inf")
         if self._n >= b.window_ticks:
             span = start_s - self._ring[i]
@@ -156,7 +156,7 @@ class RealtimeMeter:
             )
         elif self._late_in_window > b.max_late_ticks:
             self.violation = (
-                f"the lab lost real time: {self._late_in_window} ticks late by >= "
+                f"the lab lost real time: {self._late_in_window} stalls of >= "
                 f"{b.late_tick_s * 1e3:g} ms within {b.window_ticks} ms (bound {b.max_late_ticks})"
             )
         elif self._run > b.max_missed_commands:

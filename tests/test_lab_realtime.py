@@ -33,9 +33,7 @@ def replay(experts: Path, out: Path, episodes: str, *extra: str):
     return runner.invoke(app, [*args, "--episodes", episodes, *extra], catch_exceptions=False)
 
 
-def test_placements_depend_on_the_episode_not_on_what_ran_before(
-    expert_set, tmp_path, monkeypatch
-):
+def test_placements_depend_on_the_episode_not_on_what_ran_before(expert_set, tmp_path, monkeypatch):
     # placements are the subject here, not real time: keep every episode however loaded the CPU
     keep = LabServerOptions(abort_on_violation=False)
     monkeypatch.setitem(LabBackend.__init__.__kwdefaults__, "server_options", keep)

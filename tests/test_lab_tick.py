@@ -224,3 +224,31 @@ def test_a_stale_finish_does_not_end_the_next_motion():
         for srv, sim in ((srv_a, sim_a), (srv_b, sim_b)):
             srv.cleanup()
             sim.cleanup()
+
+
+def test_a_command_faster_than_the_joint_limits_is_a_reflex():
+    """A real FR3 refuses a joint command step above its velocity limits; franky-sim applies it
+    (after a client stall one command moved joint 1 at 6 rad/s to its limit). The lab tick drops
+    it and keeps the reason for the server, which stops the motion."""
+    sim, srv, _ = _build("127.0.0.205")
+    try:
+        tick = LabTick(sim, srv, dq_ff_max=lab_server._DQ_MAX, dq_limit=lab_server._DQ_MAX)
+        tick.step(set())
+        rs = tick.rs
+        q = np.asarray(Config().robot.ready_q_rad)
+        rs._FrankaServer__message_id = 100
+        rs.start_motion(
+            MoveCommandControllerMode.kJointImpedance,
+            MoveCommandMotionGeneratorMode.kJointPosition,
+            3,
+        )
+        assert tick.accept_command(_udp(100, q_c=q))
+        assert tick.accept_command(_udp(101, q_c=q + 0.002))  # 2 rad/s: within 2.62
+        assert tick.reflex is None
+        assert tick.accept_command(_udp(111, q_c=q + 0.022))  # 2 rad/s over the 10 ms answered
+        assert not tick.accept_command(_udp(112, q_c=q + 0.022 + np.r_[0.008, 0, 0, 0, 0, 0, 0]))
+        assert tick.reflex is not None
+        assert "joint 1 at 8.00 rad/s (limit 2.62" in tick.reflex
+    finally:
+        srv.cleanup()
+        sim.cleanup()

@@ -80,7 +80,8 @@ class LabServerOptions:
     this adds ``kv dq_d`` (``dq_d`` from the commanded joint positions), i.e. ``kp (q_d - q) +
     kv (dq_d - dq)``, the structure of the real FR3's joint impedance controller.
     ``fast_tick``: :class:`LabTick` (default) or franky-sim's own ``run_once`` (the baseline of
-    ``bench/bench_lab.py``). ``realtime``: the bound; ``abort_on_violation``: stop a robot
+    ``bench/bench_lab.py``). ``joint_velocity_reflex``: refuse joint commands that step faster
+    than the FR3's velocity limits and stop the motion, as the real robot does. ``realtime``: the bound; ``abort_on_violation``: stop a robot
     motion that breaks it (off: only record the figures).
     ``joint_kp`` / ``joint_kv``: franky-sim's gains, except joint 7's damping, halved: its PD runs
     explicitly at 1 ms and with ``kv = 200`` the light wrist (~0.08 kg m^2 with armature) is past
@@ -97,6 +98,7 @@ class LabServerOptions:
     gripper_state_every_n_ticks: int = 1
     velocity_feedforward: bool = True
     fast_tick: bool = True
+    joint_velocity_reflex: bool = True
     realtime: RealtimeBound = field(default_factory=RealtimeBound)
     abort_on_violation: bool = True
     joint_kp: tuple[float, ...] = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
@@ -218,6 +220,7 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
                 dq_ff_max=_DQ_MAX if options.velocity_feedforward else None,
                 gripper_every_n=options.gripper_state_every_n_ticks,
                 extra_fds=(conn,),
+                dq_limit=_DQ_MAX if options.joint_velocity_reflex else None,
             )
         else:
             tick = None
@@ -270,7 +273,13 @@ def _server_main(conn: Connection, watch: ParentWatch) -> None:
             ticks += 1
             in_motion = rs.current_motion_id > 0
             new_command = bool(rs._FrankaRobotServer__has_new_command)
-            if meter.tick(t_tick, in_motion, new_command) and options.abort_on_violation:
+            violation = meter.tick(t_tick, in_motion, new_command)
+            if tick is not None and tick.reflex is not None:
+                if in_motion:
+                    meter.flag(tick.reflex)
+                    violation = violation or tick.reflex
+                tick.reflex = None
+            if violation and options.abort_on_violation:
                 rs.stop_motion()  # the Move is preempted: franky raises on the client
             while pipe_ready and conn.poll():
                 try:

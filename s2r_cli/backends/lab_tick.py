@@ -61,7 +61,10 @@ PACKET_BYTES = 8 + 4 * N_FLOATS + 2 + 41 + 41 + 1 + 4
 _TAIL = 8 + 4 * N_FLOATS  # offset of the mode bytes
 _GRIPPER = struct.Struct("<I dd?H")
 _MESSAGE_ID = struct.Struct("<Q")
-_UDP_COMMAND_BYTES = 371  # franky-sim's UDPCommand.STRUCT (checked in tests/test_lab_tick.py)  # message id, width, max width, is grasping, temperature
+_UDP_COMMAND_BYTES = 371  # franky-sim's UDPCommand.STRUCT (checked in tests/test_lab_tick.py)
+_FINISHED_AT = (
+    8 + 8 * (7 + 7 + 16 + 6 + 2) + 1
+)  # offset of motion_generation_finished  # message id, width, max width, is grasping, temperature
 
 _ALPHA = 0.95  # franky-sim's finite-difference filter
 _TCP_WINDOW_TICKS = 50  # keep reading a TCP socket this long after it was readable
@@ -130,6 +133,8 @@ class LabTick:
     velocity feed-forward estimate (rad/s per joint); ``None`` disables the feed-forward.
     ``gripper_every_n``: send the gripper state every n-th tick. ``extra_fds``: further objects
     with ``fileno()`` to watch (the control pipe); :meth:`run_once` returns those readable.
+    ``dq_limit``: joint velocity limits (rad/s) a command step may not exceed (see
+    :meth:`accept_command`); ``None`` accepts any step, as franky-sim does.
     """
 
     def __init__(
@@ -139,6 +144,7 @@ class LabTick:
         dq_ff_max: F64 | None,
         gripper_every_n: int = 1,
         extra_fds: tuple[Any, ...] = (),
+        dq_limit: F64 | None = None,
     ) -> None:
         from franky_sim import constants
         from franky_sim.franka_robot_protocol import RobotMode
@@ -203,6 +209,11 @@ class LabTick:
         #: commands dropped: answering a state from before the current motion / of a wrong size
         self.stale_commands = 0
         self.malformed_commands = 0
+        #: joint velocity bound of a command step (FR3 dq_max), ``None``: unchecked
+        self._dq_limit = None if dq_limit is None else np.asarray(dq_limit, dtype=np.float64)
+        self._last_command: tuple[int, int, F64] | None = None
+        #: why the robot would have stopped with a reflex (read and cleared by the server loop)
+        self.reflex: str | None = None
         self.refresh_static()
         self._install_state_property()
 
@@ -370,8 +381,39 @@ class LabTick:
         if self._motion_id and message_id < self._motion_first_state:
             self.stale_commands += 1
             return False
+        if not self._within_velocity_limits(data, message_id):
+            return False
         self.rs._handle_udp_command(data)
         return True
+
+    def _within_velocity_limits(self, data: bytes, message_id: int) -> bool:
+        """A real FR3 refuses a joint position command whose step from the previous one exceeds
+        the joint velocity limits (its ``joint_motion_generator_velocity_limits_violation``
+        reflex). franky-sim applies any jump: after the client stalled, one command moved a
+        joint at 6 rad/s to its limit (a recorded lab path 88 cm off). The step is measured over
+        the states the two commands answer; a violation is kept in :attr:`reflex` (the server
+        stops the motion) and the command is dropped."""
+        rs, limit = self.rs, self._dq_limit
+        if limit is None or rs._FrankaRobotServer__control_mode != self._modes["M"].POSITION:
+            self._last_command = None
+            return True
+        if data[_FINISHED_AT]:
+            return True
+        q_c = np.frombuffer(data, dtype="<f8", count=7, offset=8)
+        last = self._last_command
+        self._last_command = (self._motion_id, message_id, q_c.copy())
+        if last is None or last[0] != self._motion_id or message_id <= last[1]:
+            return True
+        speed = np.abs(q_c - last[2]) / ((message_id - last[1]) * 0.001)
+        j = int(np.argmax(speed / limit))
+        if speed[j] <= limit[j]:
+            return True
+        self.reflex = (
+            f"joint motion generator velocity limits violation: a command moved joint {j + 1} at "
+            f"{speed[j]:.2f} rad/s (limit {limit[j]:.2f}; the controlling process stalled?)"
+        )
+        self._last_command = last
+        return False
 
     # -- control (franky-sim's controllers, lean) -----------------------------------------------
 

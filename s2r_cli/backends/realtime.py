@@ -167,6 +167,11 @@ class RealtimeMeter:
             )
         return self.violation
 
+    def flag(self, violation: str) -> None:
+        """Record a violation found elsewhere (a reflex of the robot), if none is yet."""
+        if self.violation is None:
+            self.violation = violation
+
     def figures(self, stale_commands: int = 0) -> RealtimeFigures:
         wall = self._last - self._t0
         sim = self._n * TICK_S

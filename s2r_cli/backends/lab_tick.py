@@ -374,8 +374,8 @@ class LabTick:
         keeps sending ``motion_generation_finished`` commands until it sees the robot idle, and
         under load the last of them reach the server in the same tick as the next Move. franky-sim
         takes them for the new motion: it stops the motion it has just started and reports it
-        finished (the arm skipped a whole segment: the bogus 38 cm gap of issue 9). A real FR3
-        ignores them; so does the lab. Returns whether the command was taken."""
+        finished, and the arm skips a whole motion (``tests/test_lab_tick.py`` shows it). A real
+        FR3 ignores them; so does the lab. Returns whether the command was taken."""
         self.note_motion_start()
         (message_id,) = _MESSAGE_ID.unpack_from(data)
         if self._motion_id and message_id < self._motion_first_state:

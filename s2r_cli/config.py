@@ -3,17 +3,21 @@
 Precedence, lowest first: the defaults of these models; the YAML files of the repository's
 ``configs/`` folder (one file per section, e.g. ``configs/executor.yaml``, when run from a
 checkout); a ``--config FILE`` holding any sections; ``--set dotted.key=value`` overrides.
-Every model forbids unknown keys, and the error lists the valid ones.
+Every model forbids unknown keys, and the error lists the valid ones. Combinations that cannot
+work (a gripper closing wider than it opens, an empty workspace box, an expert episode too short
+for its segments, ...) are rejected here too, by the models' validators: every problem found is
+reported at once, in one line naming the keys, their values and what is expected.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Self
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from s2r_cli.errors import ConfigError, choices
 
@@ -21,6 +25,22 @@ Vec3 = tuple[float, float, float]
 
 #: The repository's configuration folder (present in a source checkout / editable install).
 REPO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+#: The cube colours the tasks name (``push_<direction>_<colour>``; ``s2r_cli.tasks.COLORS``).
+TASK_COLORS: tuple[str, ...] = ("red", "blue")
+#: The scripted expert's segments, one action each at least (``s2r_cli.expert.SCHEDULE``).
+EXPERT_SEGMENTS: tuple[str, ...] = ("reach", "descend", "close", "push", "retract")
+
+
+def _raise_problems(problems: Sequence[str]) -> None:
+    """One ``ValueError`` for every problem of a model (rendered by :func:`_describe`)."""
+    if problems:
+        raise ValueError("; ".join(problems))
+
+
+def _interval_problem(key: str, lo_hi: tuple[float, float]) -> str | None:
+    lo, hi = lo_hi
+    return None if lo < hi else f"{key}={lo_hi!r}: expected (min, max) with min < max"
 
 
 class _Section(BaseModel):
@@ -39,6 +59,17 @@ class RobotConfig(_Section):
     gripper_closed_width_m: float = Field(0.0, ge=0, le=0.08)
     gripper_force_n: float = Field(20.0, gt=0)
     gripper_speed_m_s: float = Field(0.1, gt=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        if not self.gripper_closed_width_m < self.gripper_open_width_m:
+            _raise_problems(
+                [
+                    f"robot.gripper_closed_width_m={self.gripper_closed_width_m!r}: expected "
+                    f"below robot.gripper_open_width_m={self.gripper_open_width_m!r}"
+                ]
+            )
+        return self
 
 
 class ExecutorConfig(_Section):
@@ -61,6 +92,24 @@ class SafetyConfig(_Section):
     max_speed_m_s: float = Field(1.0, gt=0)
     joint_margin_rad: float = Field(0.02, ge=0)
 
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        lo, hi = self.workspace_min_m, self.workspace_max_m
+        problems = []
+        bad = [f"{a}: {lo[i]!r} >= {hi[i]!r}" for i, a in enumerate("xyz") if not lo[i] < hi[i]]
+        if bad:
+            problems.append(
+                f"safety.workspace_min_m={lo!r}, safety.workspace_max_m={hi!r}: expected min < "
+                f"max on every axis ({', '.join(bad)})"
+            )
+        if not self.min_height_above_table_m < hi[2]:
+            problems.append(
+                f"safety.min_height_above_table_m={self.min_height_above_table_m!r}: expected "
+                f"below the workspace top safety.workspace_max_m z={hi[2]!r}"
+            )
+        _raise_problems(problems)
+        return self
+
 
 class CubeConfig(_Section):
     name: str
@@ -81,6 +130,30 @@ class SceneConfig(_Section):
         CubeConfig(name="blue", rgba=(0.1, 0.2, 0.85, 1.0)),
     )
 
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        problems = []
+        for key, axis in (("table_x_m", "x"), ("table_y_m", "y")):
+            lo, hi = getattr(self, key)
+            if not lo < 0.0 < hi:
+                problems.append(
+                    f"scene.{key}={(lo, hi)!r}: expected (min, max) with min < 0 < max (the "
+                    f"table extends on both sides of the robot base at {axis} = 0)"
+                )
+        names = [c.name for c in self.cubes]
+        if sorted(names) != sorted(TASK_COLORS):
+            problems.append(
+                f"scene.cubes: names {names!r}: expected one cube per task colour, "
+                f"{choices(TASK_COLORS).replace(' or ', ' and ')} (the tasks push those)"
+            )
+        for c in self.cubes:
+            if not all(0.0 <= v <= 1.0 for v in c.rgba):
+                problems.append(
+                    f"scene.cubes {c.name!r} rgba={c.rgba!r}: expected values in [0, 1]"
+                )
+        _raise_problems(problems)
+        return self
+
 
 class CameraConfig(_Section):
     """The fixed RGB camera (base frame). The paper used 1000x1000."""
@@ -93,6 +166,28 @@ class CameraConfig(_Section):
     width: int = Field(256, ge=16, le=4096)
     height: int = Field(256, ge=16, le=4096)
 
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        view = [t - e for e, t in zip(self.eye_m, self.target_m, strict=True)]
+        up = self.up
+        cross = (
+            view[1] * up[2] - view[2] * up[1],
+            view[2] * up[0] - view[0] * up[2],
+            view[0] * up[1] - view[1] * up[0],
+        )
+        problems = []
+        if math.hypot(*view) < 1e-9:
+            problems.append(
+                f"camera.eye_m={self.eye_m!r}: expected away from camera.target_m (the same point)"
+            )
+        elif math.hypot(*cross) <= 1e-9 * math.hypot(*view) * math.hypot(*up):
+            problems.append(
+                f"camera.up={up!r}: expected a non-zero direction not parallel to the view "
+                f"camera.target_m - camera.eye_m = {tuple(round(v, 6) for v in view)!r}"
+            )
+        _raise_problems(problems)
+        return self
+
 
 class TasksConfig(_Section):
     """Sampling regions and the success rule of the push tasks ("left" is +y)."""
@@ -104,6 +199,31 @@ class TasksConfig(_Section):
     max_lateral_drift_m: float = Field(0.05, gt=0)
     other_cube_max_motion_m: float = Field(0.01, gt=0)
     min_clearance_m: float = Field(0.10, gt=0, description="other cube to the push corridor")
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        problems = [
+            p
+            for p in (
+                _interval_problem("tasks.region_x_m", self.region_x_m),
+                _interval_problem("tasks.region_y_m", self.region_y_m),
+            )
+            if p
+        ]
+        y0, y1 = self.region_y_m
+        if not problems and not y1 - y0 > self.push_distance_m:
+            problems.append(
+                f"tasks.region_y_m={self.region_y_m!r} is {y1 - y0:.4g} m wide: expected wider "
+                f"than tasks.push_distance_m={self.push_distance_m!r} (a pushed cube ends inside "
+                "the region)"
+            )
+        if not self.success_distance_m <= self.push_distance_m:
+            problems.append(
+                f"tasks.success_distance_m={self.success_distance_m!r}: expected at most "
+                f"tasks.push_distance_m={self.push_distance_m!r} (the commanded push)"
+            )
+        _raise_problems(problems)
+        return self
 
 
 class ExpertConfig(_Section):
@@ -119,6 +239,19 @@ class ExpertConfig(_Section):
     )
     max_attempts: int = Field(20, ge=1, description="resamples per episode until sim success")
 
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        n = self.m_chunks * self.k_actions
+        if n < len(EXPERT_SEGMENTS):
+            _raise_problems(
+                [
+                    f"expert.m_chunks={self.m_chunks} x expert.k_actions={self.k_actions} = {n} "
+                    f"actions: expected at least {len(EXPERT_SEGMENTS)} (one per segment: "
+                    f"{', '.join(EXPERT_SEGMENTS)})"
+                ]
+            )
+        return self
+
 
 class SimConfig(_Section):
     """PyBullet physics and control."""
@@ -126,6 +259,18 @@ class SimConfig(_Section):
     time_step_s: float = Field(1.0 / 240.0, gt=0)
     control_rate_hz: float = Field(100.0, gt=0)
     solver_iterations: int = Field(50, ge=1)
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        if not self.control_rate_hz * self.time_step_s <= 1.0:
+            _raise_problems(
+                [
+                    f"sim.control_rate_hz={self.control_rate_hz!r}: expected at most 1 / "
+                    f"sim.time_step_s = {1.0 / self.time_step_s:.6g} Hz (one physics step per "
+                    "control tick at least)"
+                ]
+            )
+        return self
 
 
 class LabConfig(_Section):
@@ -196,13 +341,44 @@ class Config(_Section):
     metrics: MetricsConfig = MetricsConfig()
     export: ExportConfig = ExportConfig()
 
-    @field_validator("scene")
-    @classmethod
-    def _two_distinct_cubes(cls, v: SceneConfig) -> SceneConfig:
-        names = [c.name for c in v.cubes]
-        if len(set(names)) != len(names):
-            raise ValueError(f"cube names must be distinct, got {names}")
-        return v
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        """Combinations across sections (each section has checked its own keys)."""
+        problems = []
+        tasks, scene, safety, expert = self.tasks, self.scene, self.safety, self.expert
+        for axis, region, table in (
+            ("x", tasks.region_x_m, scene.table_x_m),
+            ("y", tasks.region_y_m, scene.table_y_m),
+        ):
+            if not (table[0] <= region[0] and region[1] <= table[1]):
+                problems.append(
+                    f"tasks.region_{axis}_m={region!r}: expected inside the table "
+                    f"scene.table_{axis}_m={table!r}"
+                )
+        for axis, i, region in (("x", 0, tasks.region_x_m), ("y", 1, tasks.region_y_m)):
+            lo, hi = safety.workspace_min_m[i], safety.workspace_max_m[i]
+            if not (lo <= region[0] and region[1] <= hi):
+                problems.append(
+                    f"tasks.region_{axis}_m={region!r}: expected inside the workspace "
+                    f"safety.workspace_min_m/max_m {axis} = {(lo, hi)!r}"
+                )
+        if not expert.push_z_m < scene.cube_size_m:
+            problems.append(
+                f"expert.push_z_m={expert.push_z_m!r}: expected below the cube top "
+                f"scene.cube_size_m={scene.cube_size_m!r} (the fingers would pass over the cube)"
+            )
+        z_lo = max(safety.workspace_min_m[2], safety.min_height_above_table_m)
+        z_hi = safety.workspace_max_m[2]
+        for key in ("push_z_m", "approach_z_m", "retract_z_m"):
+            z = getattr(expert, key)
+            if not z_lo <= z <= z_hi:
+                problems.append(
+                    f"expert.{key}={z!r}: expected within the safety envelope's heights "
+                    f"[{z_lo!r}, {z_hi!r}] m (safety.workspace_min_m/max_m z, "
+                    "safety.min_height_above_table_m)"
+                )
+        _raise_problems(problems)
+        return self
 
 
 SECTIONS: tuple[str, ...] = tuple(Config.model_fields)
@@ -290,9 +466,7 @@ def load_config(
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        raise ConfigError(f"config value {loc}: {err['msg']} (got {err.get('input')!r})") from None
+        raise ConfigError(_describe(exc)) from None
 
 
 def config_from_dict(data: dict[str, Any], where: str) -> Config:
@@ -301,9 +475,22 @@ def config_from_dict(data: dict[str, Any], where: str) -> Config:
         _check_keys(data, Config, where)
         return Config.model_validate(data)
     except ValidationError as exc:
-        err = exc.errors()[0]
-        loc = ".".join(str(p) for p in err["loc"])
-        raise ConfigError(f"{where}: config value {loc}: {err['msg']}") from None
+        raise ConfigError(f"{where}: {_describe(exc, with_input=False)}") from None
+
+
+def _describe(exc: ValidationError, with_input: bool = True) -> str:
+    """Every error of ``exc`` in one line: a value's own error names its key (and the value);
+    the models' combination checks name their keys themselves."""
+    parts = []
+    for err in exc.errors():
+        if err["type"] == "value_error" and "error" in err.get("ctx", {}):
+            parts.append(str(err["ctx"]["error"]))
+            continue
+        text = f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}"
+        if with_input:
+            text += f" (got {err.get('input')!r})"
+        parts.append(text)
+    return "config: " + "; ".join(" ".join(p.split()) for p in parts)
 
 
 def dump_section_yaml(config: Config, section: str) -> str:

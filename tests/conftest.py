@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import signal
+from collections.abc import Generator
 from pathlib import Path
 
 import pytest
@@ -15,6 +17,37 @@ from s2r_cli.tasks import ALL_TASKS
 # process the tests start (an ignored signal stays ignored across exec). The Ctrl-C tests need
 # the default: installing Python's handler here makes children start with SIG_DFL again.
 signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+# --- CI=true: a skip is a failure ------------------------------------------------------------
+# Every skip in this suite is a missing dependency (``pytest.importorskip``, an extra's venv);
+# CI installs all of them, so there a skip means a broken install and must not pass silently.
+
+
+def _skip_fails_in_ci(report: pytest.CollectReport | pytest.TestReport) -> None:
+    if os.environ.get("CI") != "true" or not report.skipped or hasattr(report, "wasxfail"):
+        return
+    reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+    report.outcome = "failed"
+    report.longrepr = f"skipped under CI=true (CI must install every dependency): {reason}"
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_runtest_makereport(
+    item: pytest.Item, call: pytest.CallInfo[None]
+) -> Generator[None, pytest.TestReport, pytest.TestReport]:
+    report = yield
+    _skip_fails_in_ci(report)
+    return report
+
+
+@pytest.hookimpl(wrapper=True)
+def pytest_make_collect_report(
+    collector: pytest.Collector,
+) -> Generator[None, pytest.CollectReport, pytest.CollectReport]:
+    report = yield
+    _skip_fails_in_ci(report)
+    return report
 
 
 @pytest.fixture(scope="session")

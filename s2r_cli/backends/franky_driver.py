@@ -21,8 +21,10 @@ address, ``fr3`` at the robot's IP. Decisions:
 * **Gripper width** is read after each gripper action and sampled during it; it is cached
   during arm motions (each read blocks for a gripper packet; the executor only actuates the
   gripper in pauses).
-* **Failing fast.** A TCP probe of the robot's command port precedes ``franky.Robot``, so a
-  wrong or dead address fails within ``connect_timeout_s`` with the host in the message.
+* **Failing fast.** libfranka waits for the Connect reply without a timeout (a silent host
+  blocked ``franky.Robot`` for minutes), so :func:`probe_libfranka` does libfranka's handshake
+  itself first, with ``connect_timeout_s`` per step: a wrong, dead or non-Franka address fails
+  within seconds, with host, port and what to check in one line.
 """
 
 from __future__ import annotations
@@ -30,6 +32,7 @@ from __future__ import annotations
 import contextlib
 import math
 import socket
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -73,6 +76,7 @@ class FrankyDriverConfig:
     gripper_force_n: float = 20.0
     grasp_epsilon_inner_m: float = 0.005
     state_rate_hz: float = 200.0
+    #: per step of the connect probe (TCP connect, then libfranka's Connect reply)
     connect_timeout_s: float = 3.0
     enforce_realtime: bool = False
     recover_on_connect: bool = True
@@ -116,24 +120,97 @@ class FrankyLimits:
     rot_a: float
 
 
-def probe_tcp(host: str, port: int, timeout_s: float, what: str = "robot") -> None:
-    """Raise :class:`BackendError` naming ``host`` unless something accepts TCP on ``port``."""
+#: What to check when the robot's FCI does not answer (appended to every connect error).
+FCI_CHECKS = (
+    "check that the FCI is enabled in Desk, the PC's cable is in the control box's LAN port "
+    "(not the arm base's) and the PC is on the robot's subnet"
+)
+
+#: libfranka's first message per port: the Connect command (id 0) with the research-interface
+#: version, ``(header struct, version)``; the bytes franky 2.0 (libfranka 0.21) sends, captured
+#: from ``franky.Robot``/``franky.Gripper``. A server of another version still answers (status
+#: ``kIncompatibleLibraryVersion``), which proves a libfranka server as well; franky then
+#: reports the version clash itself.
+_CONNECT: dict[int, tuple[str, int]] = {ROBOT_PORT: ("<III", 10), GRIPPER_PORT: ("<HII", 3)}
+
+
+def probe_libfranka(host: str, port: int, timeout_s: float, what: str = "robot") -> None:
+    """Raise :class:`BackendError` naming ``host:port`` unless a libfranka server answers there.
+
+    franky's own connect has no timeout for the reply (a host that accepts TCP and stays silent
+    blocks it for minutes), so this sends libfranka's Connect command itself: TCP connect within
+    ``timeout_s``, the reply's header within another ``timeout_s``, then a clean hang-up (FIN,
+    and up to 1 s for the server to close its side, so the server has dropped this session
+    before franky connects: franky-sim serves one client at a time). The request is the one
+    libfranka sends; its UDP port (where a server streams state once connected) is a socket
+    bound for the probe and closed with it. Measured against franky-sim: 2-7 ms.
+    """
+    where = f"{what} at {host}:{port}"
+    hdr_fmt, version = _CONNECT.get(port, _CONNECT[ROBOT_PORT])
+    hdr_size = struct.calcsize(hdr_fmt)
     try:
-        with socket.create_connection((host, port), timeout=timeout_s):
-            pass
+        sock = socket.create_connection((host, port), timeout=timeout_s)
     except ConnectionRefusedError:
         raise BackendError(
-            f"{what} at {host}: connection refused on port {port} (nothing listening there; "
-            "is the robot on, FCI activated, the address right?)"
+            f"{where}: connection refused (nothing listens there); {FCI_CHECKS}"
         ) from None
     except TimeoutError:
         raise BackendError(
-            f"{what} at {host}: no answer on port {port} within {timeout_s:g} s"
+            f"{where}: no answer within {timeout_s:g} s (no host at that address?); {FCI_CHECKS}"
+        ) from None
+    except socket.gaierror as exc:
+        raise BackendError(
+            f"{what} at {host}: cannot resolve the name ({exc.strerror}); give the robot's IP "
+            "address, e.g. 172.16.0.2"
         ) from None
     except OSError as exc:
         raise BackendError(
-            f"{what} at {host}: cannot connect to port {port}: {exc.strerror or exc}"
+            f"{where}: cannot connect: {exc.strerror or exc}; {FCI_CHECKS}"
         ) from None
+    with sock, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
+        try:
+            udp.bind(("0.0.0.0", 0))
+            request = struct.pack(hdr_fmt, 0, 0, hdr_size + 4) + struct.pack(
+                "<HH", version, udp.getsockname()[1]
+            )
+            sock.settimeout(timeout_s)
+            sock.sendall(request)
+            reply = b""
+            deadline = time.monotonic() + timeout_s
+            while len(reply) < hdr_size:
+                sock.settimeout(max(deadline - time.monotonic(), 1e-3))
+                chunk = sock.recv(hdr_size - len(reply))
+                if not chunk:
+                    raise ConnectionResetError
+                reply += chunk
+        except (ConnectionResetError, BrokenPipeError):
+            raise BackendError(
+                f"{where}: accepted TCP but closed it without a libfranka reply "
+                f"(not a Franka robot?); {FCI_CHECKS}"
+            ) from None
+        except TimeoutError:
+            raise BackendError(
+                f"{where}: accepted TCP but sent no libfranka reply within {timeout_s:g} s "
+                f"(not a Franka robot?); {FCI_CHECKS}"
+            ) from None
+        except OSError as exc:
+            raise BackendError(
+                f"{where}: connection lost before a libfranka reply: {exc.strerror or exc}; "
+                f"{FCI_CHECKS}"
+            ) from None
+        command, command_id, size = struct.unpack(hdr_fmt, reply)
+        if (command, command_id) != (0, 0) or not hdr_size < size <= 4096:
+            raise BackendError(
+                f"{where}: answered, but not in libfranka's protocol (reply header "
+                f"{reply.hex()}); is this the robot's FCI address?"
+            )
+        with contextlib.suppress(OSError):  # hang up; wait for the server to drop the session
+            sock.shutdown(socket.SHUT_WR)
+            deadline = time.monotonic() + min(timeout_s, 1.0)
+            while time.monotonic() < deadline:
+                sock.settimeout(max(deadline - time.monotonic(), 1e-3))
+                if not sock.recv(4096):
+                    break
 
 
 class FrankyDriver:
@@ -161,7 +238,7 @@ class FrankyDriver:
         self._franky = franky
         #: every franky error derives from one of these (GripperException stands apart)
         self._errors: tuple[type[BaseException], ...] = (franky.Exception, franky.GripperException)
-        probe_tcp(self.host, ROBOT_PORT, config.connect_timeout_s)
+        probe_libfranka(self.host, ROBOT_PORT, config.connect_timeout_s)
         rt = (
             franky.RealtimeConfig.Enforce
             if config.enforce_realtime
@@ -170,12 +247,16 @@ class FrankyDriver:
         try:
             self._robot = franky.Robot(self.host, realtime_config=rt)
         except self._errors as exc:
-            raise BackendError(f"robot at {self.host}: {type(exc).__name__}: {exc}") from None
-        probe_tcp(self.host, GRIPPER_PORT, config.connect_timeout_s, what="gripper")
+            raise BackendError(
+                f"robot at {self.host}:{ROBOT_PORT}: {type(exc).__name__}: {exc}"
+            ) from None
+        probe_libfranka(self.host, GRIPPER_PORT, config.connect_timeout_s, what="gripper")
         try:
             self._gripper = franky.Gripper(self.host)
         except self._errors as exc:
-            raise BackendError(f"gripper at {self.host}: {type(exc).__name__}: {exc}") from None
+            raise BackendError(
+                f"gripper at {self.host}:{GRIPPER_PORT}: {type(exc).__name__}: {exc}"
+            ) from None
         try:
             if config.recover_on_connect and self._robot.has_errors:
                 self._robot.recover_from_errors()

@@ -281,6 +281,14 @@ class LabConfig(_Section):
     placement_error_max_m: float = Field(0.034, ge=0, description="paper's bound")
     pointing_height_m: float = Field(0.08, gt=0)
     seed: int = 0
+    # the real-time bound of the lab's 1 kHz loop (s2r_cli.backends.realtime.RealtimeBound)
+    realtime_min_sim_wall: float = Field(
+        0.8, gt=0, le=1, description="sim/wall over a window below this aborts a motion"
+    )
+    realtime_window_ms: int = Field(500, ge=10, description="sliding window of the ratio")
+    max_missed_commands: int = Field(
+        20, ge=1, description="consecutive 1 ms cycles without a client command"
+    )
 
 
 class RecordingConfig(_Section):

@@ -210,6 +210,8 @@ class FR3Backend:
     """The ``fr3`` backend: ``driver`` (robot path, as ``lab``), ``camera``, ``world`` (human)."""
 
     name = "fr3"
+    #: a real FR3 keeps its own 1 kHz loop (libfranka's reflex reports a missed cycle)
+    realtime = None
 
     def __init__(
         self,

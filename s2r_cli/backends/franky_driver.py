@@ -41,6 +41,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
+from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.backends.waypoint_timing import (
     WaypointProgress,
     align_feature,
@@ -214,7 +215,14 @@ def probe_libfranka(host: str, port: int, timeout_s: float, what: str = "robot")
 
 
 class FrankyDriver:
-    """:class:`~s2r_cli.backends.base.RobotDriver` over ``franky.Robot`` + ``franky.Gripper``."""
+    """:class:`~s2r_cli.backends.base.RobotDriver` over ``franky.Robot`` + ``franky.Gripper``.
+
+    ``abort_reason``: set by a backend that knows why a robot can stop a motion on its own
+    (the lab: its real-time bound); asked when a motion fails, a non-``None`` answer raises
+    :class:`~s2r_cli.backends.realtime.RealtimeViolation` with it.
+    """
+
+    abort_reason: Callable[[], str | None] | None = None
 
     def __init__(self, config: FrankyDriverConfig, name: str = "fr3") -> None:
         if not 0.0 < config.dynamics_factor <= 1.0:
@@ -468,6 +476,11 @@ class FrankyDriver:
                 if self._stop_requested.is_set():
                     raise MotionAborted(
                         f"robot at {self.host}: {what} stopped on request"
+                    ) from None
+                why = self.abort_reason() if self.abort_reason is not None else None
+                if why:
+                    raise RealtimeViolation(
+                        f"robot at {self.host}: {what} stopped: {why}"
                     ) from None
                 raise MotionAborted(f"robot at {self.host}: {what} failed: {exc}") from None
             except BaseException:  # Ctrl-C, a failing listener or hook: do not leave the arm moving

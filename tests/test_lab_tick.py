@@ -17,7 +17,8 @@ import pytest
 
 from s2r_cli.backends import lab_server
 from s2r_cli.backends.lab_scene import LabSceneExtras, add_lab_scene
-from s2r_cli.backends.lab_tick import N_FLOATS, PACKET_BYTES, STATE_FLOATS, LabTick
+from s2r_cli.backends.lab_state import N_FLOATS, STATE_FLOATS
+from s2r_cli.backends.lab_tick import PACKET_BYTES, LabTick
 from s2r_cli.config import Config
 
 franky_sim = pytest.importorskip("franky_sim")

@@ -40,21 +40,17 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
+from s2r_cli.backends.lab_state import (
+    DYNAMIC_OFFSETS,
+    N_FLOATS,
+    STATE_FLOATS,
+    StateFilters,
+    joint_torques,
+    update_state,
+)
+
 F64 = np.ndarray
 
-#: The robot state's float32 fields in franky-sim's wire order (``FrankaRobotState.pack_state``).
-STATE_FLOATS: tuple[tuple[str, int], ...] = (
-    ("O_T_EE", 16), ("O_T_EE_d", 16), ("F_T_EE", 16), ("EE_T_K", 16), ("F_T_NE", 16),
-    ("NE_T_EE", 16), ("m_ee", 1), ("I_ee", 9), ("F_x_Cee", 3), ("m_load", 1), ("I_load", 9),
-    ("F_x_Cload", 3), ("elbow", 2), ("elbow_d", 2), ("tau_J", 7), ("tau_J_d", 7),
-    ("dtau_J", 7), ("q", 7), ("q_d", 7), ("dq", 7), ("dq_d", 7), ("ddq_d", 7),
-    ("joint_contact", 7), ("cartesian_contact", 6), ("joint_collision", 7),
-    ("cartesian_collision", 6), ("tau_ext_hat_filtered", 7), ("O_F_ext_hat_K", 6),
-    ("K_F_ext_hat_K", 6), ("O_dP_EE_d", 6), ("O_ddP_O", 3), ("elbow_c", 2), ("delbow_c", 2),
-    ("ddelbow_c", 2), ("O_T_EE_c", 16), ("O_dP_EE_c", 6), ("O_ddP_EE_c", 6), ("theta", 7),
-    ("dtheta", 7), ("accelerometer_top", 18), ("accelerometer_bottom", 18),
-)  # fmt: skip
-N_FLOATS = sum(n for _, n in STATE_FLOATS)
 #: message id (uint64) + floats + motion generator mode, controller mode (uint8) + 41 errors +
 #: 41 reflex reasons + robot mode (uint8) + control command success rate (float32)
 PACKET_BYTES = 8 + 4 * N_FLOATS + 2 + 41 + 41 + 1 + 4
@@ -68,53 +64,6 @@ _FINISHED_AT = (
 
 _ALPHA = 0.95  # franky-sim's finite-difference filter
 _TCP_WINDOW_TICKS = 50  # keep reading a TCP socket this long after it was readable
-
-
-class _Fd:
-    """franky-sim's ``FiniteDifferenceTracker``: ``d = a d + (1 - a) (v - v_prev) / dt``."""
-
-    __slots__ = ("d", "t", "v")
-
-    def __init__(self, n: int) -> None:
-        self.v: F64 | None = None
-        self.t = 0.0
-        self.d: F64 = np.zeros(n)
-
-    def update(self, t: float, v: F64) -> None:
-        """``v`` is kept, not copied: callers pass a fresh array every tick."""
-        if self.v is None:
-            self.d = np.zeros_like(v)
-        else:
-            dt = t - self.t
-            if dt > 1e-6:
-                self.d = _ALPHA * self.d + (1.0 - _ALPHA) * ((v - self.v) / dt)
-            else:
-                self.d = _ALPHA * self.d
-        self.v = v
-        self.t = t
-
-
-class _PoseFd:
-    """franky-sim's ``PoseDerivativeTracker`` (twist of an SE3 sequence, same filter)."""
-
-    __slots__ = ("pose", "t", "twist")
-
-    def __init__(self) -> None:
-        self.pose: Any = None
-        self.t = 0.0
-        self.twist = np.zeros(6)
-
-    def update(self, t: float, pose: Any) -> None:
-        if self.pose is None:
-            self.twist = np.zeros(6)
-        else:
-            dt = t - self.t
-            if dt > 1e-6:
-                v = (pose.translation - self.pose.translation) / dt
-                w = pin.log3(pose.rotation @ self.pose.rotation.T) / dt
-                self.twist = _ALPHA * self.twist + (1.0 - _ALPHA) * np.concatenate([v, w])
-        self.pose = pose.copy()
-        self.t = t
 
 
 def _franka_pose(pose: Any) -> F64:
@@ -176,14 +125,17 @@ class LabTick:
         self.ticks = 0
         self._tcp_window = {id(self.rs): 0, id(self.gs): 0}
         # -- filters (franky-sim's tracked components) --
-        self.fd_dq, self.fd_elbow, self.fd_delbow = _Fd(7), _Fd(2), _Fd(2)
-        self.fd_ddelbow, self.fd_qd, self.fd_dqd = _Fd(2), _Fd(7), _Fd(7)
-        self.fd_tau, self.fd_odp, self.fd_odpc = _Fd(7), _Fd(6), _Fd(6)
-        self.pose_fd = _PoseFd()
+        self._filters = StateFilters()
+        self._no_elbow = np.zeros(2)
         # -- the velocity feed-forward estimate (lab_server._add_velocity_feedforward) --
         self._ff_q: F64 | None = None
         self._ff_n = 0
         self._ff_dq = np.zeros(7)
+        self._ff_key = b""
+        self._no_ff = np.zeros(7)
+        self._kp = np.ascontiguousarray(r.kp, dtype=np.float64)
+        self._kv = np.ascontiguousarray(r.kv, dtype=np.float64)
+        self._holding: tuple[Any, F64] = ((), np.zeros(7))
         # -- this tick's explicit values --
         self._qd_target = np.asarray(r.initial_q, dtype=np.float64)
         self._qd_obs = True
@@ -432,7 +384,10 @@ class LabTick:
         if mode == M.POSITION:
             self._joint_position(np.array(cc.q_c, dtype=np.float64), has_new)
         elif mode == M.IDLE:
-            self._joint_position(np.array(rs._FrankaRobotServer__holding_q), True)
+            hold = rs._FrankaRobotServer__holding_q
+            if hold is not self._holding[0]:  # a new tuple when a motion stops
+                self._holding = (hold, np.array(hold, dtype=np.float64))
+            self._joint_position(self._holding[1], True)
         elif mode == M.CARTESIAN_POSITION:
             mat = np.array(cc.O_T_EE_c).reshape((4, 4), order="F")
             quat = pin.Quaternion(mat[:3, :3])
@@ -448,31 +403,34 @@ class LabTick:
         self._qd_target = target
         self._qd_obs = call_observers
         q, dq = self._measured()
-        model, data = self._pin_model, self._pin_data
+        model, data, r = self._pin_model, self._pin_data, self.robot
         nle = pin.nonLinearEffects(model, data, q, dq).copy()
         g = pin.computeGeneralizedGravity(model, data, q).copy()
-        tau = self.robot.kp * (target - q) - self.robot.kv * dq + (nle - g)
-        if self._dq_ff_max is not None:
-            tau = tau + self.robot.kv * self._feedforward(target)
-        tau = np.minimum(np.maximum(tau, self._tau_lo), self._tau_hi)
-        self._tau_d = tau
-        applied = np.minimum(np.maximum(tau + g, self._tau_lo), self._tau_hi)
-        self._applied = applied
-        self.robot._applied_torques = applied.copy()
-        self.robot.data.qfrc_applied[self._dadr] = applied
+        ff = self._feedforward(target) if self._dq_ff_max is not None else self._no_ff
+        tau_d, applied = np.empty(7), np.empty(7)
+        joint_torques(
+            target, q, dq, nle, g, self._kp, self._kv, ff, self._tau_lo, self._tau_hi,
+            tau_d, applied,
+        )  # fmt: skip
+        self._tau_d, self._applied = tau_d, applied
+        r._applied_torques = applied
+        r.data.qfrc_applied[self._dadr] = applied
 
     def _feedforward(self, q: F64) -> F64:
+        """``dq_d`` from successive *distinct* targets over the ticks between them (a repeated
+        target keeps the estimate; three repeats mean the target stopped)."""
         self._ff_n += 1
+        key = q.tobytes()
         if self._ff_q is None:
             self._ff_dq = np.zeros(7)
-            self._ff_q, self._ff_n = q.copy(), 0
-        elif not np.array_equal(q, self._ff_q):
+            self._ff_q, self._ff_key, self._ff_n = q.copy(), key, 0
+        elif key != self._ff_key:
             dq = (q - self._ff_q) / (self._ff_n * 0.001)
             bound = self._dq_ff_max if self._dq_ff_max is not None else np.inf
-            self._ff_dq = np.clip(dq, -bound, bound)
-            self._ff_q, self._ff_n = q.copy(), 0
+            self._ff_dq = np.minimum(np.maximum(dq, -bound), bound)
+            self._ff_q, self._ff_key, self._ff_n = q.copy(), key, 0
         elif self._ff_n >= 3:
-            self._ff_dq = np.zeros(7)
+            self._ff_dq = self._no_ff
         return self._ff_dq
 
     def _cartesian_position(self, pose: F64, elbow: F64 | None, has_new: bool) -> None:
@@ -506,85 +464,40 @@ class LabTick:
         self._joint_position(target_q, has_new)
 
     def _hand_pre_step(self) -> None:
-        """franky-sim's finger PD with its velocity and force limits."""
+        """franky-sim's finger PD with its velocity and force limits (two scalars each)."""
         r, d = self.robot, self.robot.data
-        q, dq = d.qpos[self._fqadr], d.qvel[self._fdadr]
-        tau = r._kp_hand * (r._hand_goal_width / 2 - q) - r._kv_hand * dq
+        goal, vmax, fmax = r._hand_goal_width / 2, r._hand_goal_velocity, r._hand_goal_force
+        lo, hi = max(-self._hand_force_limit, -fmax), min(self._hand_force_limit, fmax)
         for i in range(2):
-            if abs(dq[i]) > r._hand_goal_velocity and np.sign(dq[i]) == np.sign(tau[i]):
-                tau[i] = -r._kv_hand[i] * dq[i]
-        lim = self._hand_force_limit
-        tau = np.clip(tau, max(-lim, -r._hand_goal_force), min(lim, r._hand_goal_force))
-        d.qfrc_applied[self._fdadr] = tau
+            q, dq = float(d.qpos[self._fqadr[i]]), float(d.qvel[self._fdadr[i]])
+            kp, kv = float(r._kp_hand[i]), float(r._kv_hand[i])
+            tau = kp * (goal - q) - kv * dq
+            if abs(dq) > vmax and np.sign(dq) == np.sign(tau):
+                tau = -kv * dq
+            d.qfrc_applied[self._fdadr[i]] = min(max(tau, lo), hi)
 
     # -- state (franky-sim's tracked components, in their evaluation order) --------------------
 
     def _post_step(self) -> None:
+        """franky-sim's tracked state components after the step (:func:`update_state`)."""
         t = self.t
         q, dq = self._measured()
-        q, dq = np.array(q), np.array(dq)
-        model, data = self._pin_model, self._pin_data
+        q_d = np.ascontiguousarray(self._qd_target, dtype=np.float64)
         fid = self.robot._BaseRobot__tcp_frame_id
-        self.fd_dq.update(t, dq)
-        elbow_c = (
-            self._elbow_explicit
-            if self._elbow_explicit is not None
-            else np.array([q[2], np.sign(q[3])])
-        )
-        self.fd_elbow.update(t, elbow_c)
-        delbow_c = (
-            self.fd_elbow.d * np.array([1, 0])
-            if self._elbow_explicit is not None
-            else np.array([self.fd_dq.d[2], 0.0])
-        )
-        self.fd_delbow.update(t, delbow_c)
-        ddelbow_c = np.array([dq[2], 0.0])
-        self.fd_ddelbow.update(t, ddelbow_c)
-        q_d = np.asarray(self._qd_target, dtype=np.float64)
-        if self._qd_obs:
-            self.fd_qd.update(t, q_d)
-        dq_d = self.fd_qd.d.copy()
-        self.fd_dqd.update(t, dq_d)
-        ddq_d = self.fd_dq.d.copy()
-        tau_J = self._applied.copy()
-        self.fd_tau.update(t, tau_J)
-        dtau_J = self.fd_tau.d
-        # the Jacobian call also places the TCP frame: FK(q_d), which franky-sim reports as O_T_EE
-        # too (its frame placement is aliased)
-        J = pin.computeFrameJacobian(model, data, q_d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
-        O_T_EE_d = pin.SE3(data.oMf[fid])
-        O_dP_EE_d = J @ dq_d
-        self.fd_odp.update(t, O_dP_EE_d)
-        O_T_EE_c = self._Oc_explicit if self._Oc_explicit is not None else O_T_EE_d
-        if self._Oc_explicit is None or self._Oc_obs:
-            self.pose_fd.update(t, O_T_EE_c)
-        O_dP_EE_c = self.pose_fd.twist if self._Oc_explicit is not None else O_dP_EE_d
-        self.fd_odpc.update(t, O_dP_EE_c)
-        O_ddP_EE_c = self.fd_odp.d
-
-        v = self._views
-        T_d = _franka_pose(O_T_EE_d)
-        v["O_T_EE"][:] = T_d
-        v["O_T_EE_d"][:] = T_d
-        v["elbow"][:] = (q[2], 1.0 if q[3] > 0.0 else -1.0)
-        v["elbow_d"][:] = (q_d[2], 1.0 if q_d[3] > 0.0 else -1.0)
-        v["tau_J"][:] = tau_J
-        v["tau_J_d"][:] = self._tau_d
-        v["dtau_J"][:] = dtau_J
-        v["q"][:] = q
-        v["q_d"][:] = q_d
-        v["dq"][:] = dq
-        v["dq_d"][:] = dq_d
-        v["ddq_d"][:] = ddq_d
-        v["tau_ext_hat_filtered"][:] = tau_J
-        v["O_dP_EE_d"][:] = O_dP_EE_d
-        v["elbow_c"][:] = elbow_c
-        v["delbow_c"][:] = delbow_c
-        v["ddelbow_c"][:] = ddelbow_c
-        v["O_T_EE_c"][:] = _franka_pose(O_T_EE_c)
-        v["O_dP_EE_c"][:] = O_dP_EE_c
-        v["O_ddP_EE_c"][:] = O_ddP_EE_c
-        self.fields = v
+        J = pin.computeFrameJacobian(
+            self._pin_model, self._pin_data, q_d, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+        )  # also places the TCP frame at FK(q_d)
+        T_d = np.ascontiguousarray(self._pin_data.oMf[fid].homogeneous)
+        c = self._Oc_explicit
+        T_c = T_d if c is None else np.ascontiguousarray(c.homogeneous)
+        elbow = self._elbow_explicit
+        f = self._filters
+        update_state(
+            f.fd, f.pose, t, q, dq, q_d, self._qd_obs,
+            self._no_elbow if elbow is None else np.ascontiguousarray(elbow, dtype=np.float64),
+            elbow is not None, self._applied, self._tau_d, np.ascontiguousarray(J), T_d, T_c,
+            c is not None, self._Oc_obs, self._work, DYNAMIC_OFFSETS,
+        )  # fmt: skip
         self.prev_t = t
         self.t += 0.001
 

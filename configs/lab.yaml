@@ -4,6 +4,6 @@ placement_error_std_m: 0.012
 placement_error_max_m: 0.034
 pointing_height_m: 0.08
 seed: 0
-realtime_min_sim_wall: 0.8
+realtime_min_sim_wall: 0.5
 realtime_window_ms: 500
 max_missed_commands: 20

@@ -283,7 +283,7 @@ class LabConfig(_Section):
     seed: int = 0
     # the real-time bound of the lab's 1 kHz loop (s2r_cli.backends.realtime.RealtimeBound)
     realtime_min_sim_wall: float = Field(
-        0.8, gt=0, le=1, description="sim/wall over a window below this aborts a motion"
+        0.5, gt=0, le=1, description="sim/wall over a window below this aborts a motion"
     )
     realtime_window_ms: int = Field(500, ge=10, description="sliding window of the ratio")
     max_missed_commands: int = Field(

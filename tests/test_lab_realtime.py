@@ -56,7 +56,7 @@ def test_a_lab_below_real_time_aborts_the_episode_and_the_rerun_redoes_it(
     expert_set, tmp_path, monkeypatch
 ):
     out = tmp_path / "slow_lab"
-    slow = LabServerOptions(realtime_factor=0.6)  # the loop runs at 0.6 of real time
+    slow = LabServerOptions(realtime_factor=0.4)  # the loop runs at 0.4 of real time
     monkeypatch.setitem(LabBackend.__init__.__kwdefaults__, "server_options", slow)
     result = replay(expert_set, out, "0", "--no-calibrate")
     assert result.exit_code == 0, result.output
@@ -82,8 +82,11 @@ def test_under_load_every_episode_is_ordinary_or_aborted_for_real_time(expert_se
     assert result.exit_code == 0, result.output
     entries = Session.open(out).entries
     assert sorted(entries) == [0, 1, 2, 3]
-    report = build_gap_report(expert_set, out, None, GapConfig(figures=False))
-    frechet = {e.episode_id: e.total.full.frechet_m for e in report.episodes}
+    frechet: dict[int, float | None] = {}
+    if any(e.status != "aborted" for e in entries.values()):
+        report = build_gap_report(expert_set, out, None, GapConfig(figures=False))
+        frechet = {e.episode_id: e.total.full.frechet_m for e in report.episodes}
+    print({i: (e.status, e.reason, frechet.get(i)) for i, e in entries.items()})
     for i, entry in entries.items():
         if entry.status == "aborted":
             assert "real time" in entry.reason or "communication constraints" in entry.reason, (
@@ -91,5 +94,5 @@ def test_under_load_every_episode_is_ordinary_or_aborted_for_real_time(expert_se
             )
             continue
         assert entry.status == "success", (i, entry.reason, frechet.get(i))
-        assert frechet[i] < 0.03, (i, frechet[i])
+        assert frechet[i] is not None and frechet[i] < 0.03, (i, frechet[i])
         assert entry.realtime is not None and entry.realtime["violation"] is None

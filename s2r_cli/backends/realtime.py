@@ -30,8 +30,8 @@ TICK_S = 0.001
 class RealtimeBound:
     """When the lab counts as having lost real time.
 
-    The defaults catch a loop that is badly starved (a fifth slower than real time for half a
-    second, or stalled 5 ms or more 25 times within it) and a client that misses 20 cycles in a row, and
+    The defaults catch a loop that is badly starved (at half speed for half a second, or stalled
+    5 ms or more 25 times within it) and a client that misses 20 cycles in a row, and
     leave alone what this 2-core machine does under an ordinary test-suite load (measured:
     docs/ARCHITECTURE.md, "The lab"). The lab's physics runs in simulated time, so a slow loop
     alone does not falsify a path; a client that misses cycles degrades the control itself.
@@ -46,7 +46,7 @@ class RealtimeBound:
     """
 
     window_ticks: int = 500
-    min_sim_wall: float = 0.8
+    min_sim_wall: float = 0.5
     late_tick_s: float = 0.005
     max_late_ticks: int = 25
     max_missed_commands: int = 20

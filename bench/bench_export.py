@@ -2,7 +2,7 @@
 
 Sources built first (untimed): a replay-like session of ``--episodes`` bags recorded with the
 project's ``EpisodeRecorder`` (100 Hz state, one 256x256 RGB image per action, ``--actions``
-actions per episode), and an expert set of the same size (``s2r_cli.episodes`` files with images).
+actions per episode), and an expert set of the same size (``s2r_cli.experts.episodes`` files with images).
 
 Baseline, measured in the same run: ``LeRobotDataset.create`` + ``add_frame`` + ``save_episode``
 + ``finalize`` on the very frames the export produces, already in memory, with the same create
@@ -53,7 +53,7 @@ def image(e: int, t: int, size: int) -> np.ndarray:
 
 
 def make_session(folder: Path, n_episodes: int, n_actions: int, size: int, k: int = 8) -> None:
-    from s2r_cli.session import Session
+    from s2r_cli.storage.session import Session
 
     session = Session.create(
         folder, kind="replay", experts=None, backend="bench", executor="joint", config={}
@@ -96,8 +96,8 @@ def make_session(folder: Path, n_episodes: int, n_actions: int, size: int, k: in
 
 def make_expert_set(folder: Path, n_episodes: int, n_actions: int, size: int, k: int = 8) -> None:
     from s2r_cli.config import Config
-    from s2r_cli.episodes import ExpertEpisode, episode_filename, save_episode
-    from s2r_cli.expert_set import Manifest, ManifestEntry
+    from s2r_cli.experts.episodes import ExpertEpisode, episode_filename, save_episode
+    from s2r_cli.experts.expert_set import Manifest, ManifestEntry
     from s2r_cli.geometry.chunks import chain_open_loop
 
     folder.mkdir(parents=True)

@@ -21,9 +21,9 @@ from pathlib import Path
 
 from s2r_cli import __version__
 from s2r_cli.config import Config
-from s2r_cli.episodes import episode_filename, save_episode
-from s2r_cli.expert_set import episode_specs
-from s2r_cli.generate import ExpertGenerator, generate_expert_set
+from s2r_cli.experts.episodes import episode_filename, save_episode
+from s2r_cli.experts.expert_set import episode_specs
+from s2r_cli.experts.generate import ExpertGenerator, generate_expert_set
 from s2r_cli.tasks import ALL_TASKS
 
 

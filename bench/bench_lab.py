@@ -2,7 +2,7 @@
 render cost and its effect.
 
 Baselines measured in the same run: franky-sim's own tick (``fast_tick=False``) for the lab's
-tick (:class:`~s2r_cli.backends.lab_tick.LabTick`); sim time (``sim.data.time``) for every
+tick (:class:`~s2r_cli.backends.lab.tick.LabTick`); sim time (``sim.data.time``) for every
 motion's wall time; the same motion without rendering for the one with a 10 Hz render loop.
 Prints the machine load, since the lab's real-time factor depends on it.
 
@@ -18,9 +18,9 @@ import time
 import numpy as np
 
 from s2r_cli.backends.base import RobotState
-from s2r_cli.backends.lab import LabBackend
-from s2r_cli.backends.lab_render import LabRenderOptions
-from s2r_cli.backends.lab_server import LabServerOptions
+from s2r_cli.backends.lab.backend import LabBackend
+from s2r_cli.backends.lab.render import LabRenderOptions
+from s2r_cli.backends.lab.server import LabServerOptions
 from s2r_cli.config import Config
 
 

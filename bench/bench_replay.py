@@ -20,10 +20,10 @@ from pathlib import Path
 
 from s2r_cli.backends.factory import open_backend
 from s2r_cli.config import Config
-from s2r_cli.expert_set import load_expert_set
-from s2r_cli.generate import generate_expert_set
+from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.experts.generate import generate_expert_set
 from s2r_cli.recording.writer import EpisodeRecorder
-from s2r_cli.rollout import EpisodeRunner, episode_metadata
+from s2r_cli.rollout.runner import EpisodeRunner, episode_metadata
 from s2r_cli.tasks import ALL_TASKS
 
 

@@ -26,9 +26,9 @@ import time
 import numpy as np
 
 from s2r_cli.backends.base import RobotState
-from s2r_cli.backends.sim import SimBackend, SimCommand
+from s2r_cli.backends.sim.backend import SimBackend, SimCommand
+from s2r_cli.geometry.kinematics import READY_Q_RAD, FR3Kinematics
 from s2r_cli.geometry.pose import interpolate_path
-from s2r_cli.kinematics import READY_Q_RAD, FR3Kinematics
 
 CUBES = {
     "red": np.array([0.5, 0.0, 0.025, 0.0, 0.0, 0.0, 1.0]),

@@ -28,7 +28,7 @@ REPO_CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
 
 #: The cube colours the tasks name (``push_<direction>_<colour>``; ``s2r_cli.tasks.COLORS``).
 TASK_COLORS: tuple[str, ...] = ("red", "blue")
-#: The scripted expert's segments, one action each at least (``s2r_cli.expert.SCHEDULE``).
+#: The scripted expert's segments, one action each at least (``s2r_cli.experts.scripted.SCHEDULE``).
 EXPERT_SEGMENTS: tuple[str, ...] = ("reach", "descend", "close", "push", "retract")
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from s2r_cli.config import Config
-from s2r_cli.generate import generate_expert_set
+from s2r_cli.experts.generate import generate_expert_set
 from s2r_cli.tasks import ALL_TASKS
 
 # A job started in the background by a shell inherits SIGINT *ignored*, and so would every

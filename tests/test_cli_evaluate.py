@@ -22,7 +22,7 @@ from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
 from s2r_cli.recording.reader import read_episode_bag
-from s2r_cli.session import Session
+from s2r_cli.storage.session import Session
 
 runner = CliRunner()
 
@@ -220,7 +220,7 @@ def test_lerobot_act_served_and_evaluated_on_sim_through_ws(tmp_path: Path) -> N
 @pytest.mark.slow
 def test_scripted_policy_succeeds_on_the_lab(tmp_path: Path) -> None:
     pytest.importorskip("franky")
-    pytest.importorskip("s2r_cli.backends.lab")
+    pytest.importorskip("s2r_cli.backends.lab.backend")
     out = tmp_path / "eval_lab"
     result = run(
         "evaluate", "--policy", "scripted", "--backend", "lab", "--trials", "1",

@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
-from s2r_cli.expert_set import load_expert_set
+from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.recording.reader import read_episode_bag
 
 pytest.importorskip("lerobot", reason="needs the lerobot extra")

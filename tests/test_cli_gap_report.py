@@ -12,9 +12,9 @@ import pytest
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
-from s2r_cli.expert_set import load_expert_set
+from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.recording.reader import read_episode_bag
-from s2r_cli.session import Session
+from s2r_cli.storage.session import Session
 
 runner = CliRunner()
 SMALL_CAMERA = ("--set", "camera.width=64", "--set", "camera.height=64")  # faster sim rendering

@@ -8,8 +8,8 @@ import pytest
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
-from s2r_cli.episodes import load_episode
-from s2r_cli.expert_set import load_expert_set
+from s2r_cli.experts.episodes import load_episode
+from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.geometry.chunks import chain_open_loop
 
 runner = CliRunner()

@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
 from s2r_cli.recording import topics
-from s2r_cli.session import Session
+from s2r_cli.storage.session import Session
 
 runner = CliRunner()
 ALL_TOPICS = {

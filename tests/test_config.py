@@ -19,7 +19,7 @@ from s2r_cli.config import (
     load_config,
 )
 from s2r_cli.errors import ConfigError
-from s2r_cli.expert import SCHEDULE, ScriptedPusher, segment_counts
+from s2r_cli.experts.scripted import SCHEDULE, ScriptedPusher, segment_counts
 from s2r_cli.tasks import COLORS
 
 

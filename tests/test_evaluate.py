@@ -1,4 +1,4 @@
-"""``s2r_cli.evaluate``: the closed loop on ``sim``, recorded like a replay, and every bad input.
+"""``s2r_cli.evaluate.engine``: the closed loop on ``sim``, recorded like a replay, and every bad input.
 
 The policies under test are the real ones (``scripted``, ``expert``), test policies with a fixed
 bad answer (in-process and behind the real WebSocket server), and a server that is not there.
@@ -18,7 +18,7 @@ import pytest
 
 from s2r_cli.config import Config, load_config
 from s2r_cli.errors import InputError, PolicyConnectionError, PolicyError, SessionError
-from s2r_cli.evaluate import (
+from s2r_cli.evaluate.engine import (
     EVALUATION_FILE,
     TrialResult,
     _ScenePlanner,
@@ -27,17 +27,17 @@ from s2r_cli.evaluate import (
     sample_trial_scene,
     trial_episode_id,
 )
-from s2r_cli.executor import Executor
-from s2r_cli.expert_set import load_expert_set
-from s2r_cli.generate import generate_expert_set
+from s2r_cli.execution.executor import Executor
+from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.experts.generate import generate_expert_set
 from s2r_cli.geometry.chunks import chain_open_loop
-from s2r_cli.kinematics import FR3Kinematics
+from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.policy.base import EpisodeContext
 from s2r_cli.policy.server import PolicyServer
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.reader import asof_index, read_episode_bag
-from s2r_cli.replay import replay_session
-from s2r_cli.session import Session
+from s2r_cli.rollout.replay import replay_session
+from s2r_cli.storage.session import Session
 from s2r_cli.tasks import task_by_name
 
 LEFT_RED = task_by_name("push_left_red")

@@ -7,13 +7,13 @@ PyBullet driver checks that the motion follows the targets.
 import numpy as np
 import pytest
 
-from s2r_cli.backends.sim import SimBackend
+from s2r_cli.backends.sim.backend import SimBackend
 from s2r_cli.config import Config, ExecutorConfig, SafetyConfig
 from s2r_cli.errors import SafetyError, UnreachableError
-from s2r_cli.executor import Executor
+from s2r_cli.execution.executor import Executor
+from s2r_cli.execution.safety import check_speed
 from s2r_cli.geometry.chunks import TargetChunk, actions_from_path, chain_open_loop
-from s2r_cli.kinematics import READY_Q_RAD, FR3Kinematics
-from s2r_cli.safety import check_speed
+from s2r_cli.geometry.kinematics import READY_Q_RAD, FR3Kinematics
 
 KIN = FR3Kinematics()
 T0 = KIN.fk(READY_Q_RAD)

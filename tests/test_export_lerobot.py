@@ -258,10 +258,10 @@ def test_writer_refuses_bad_episodes_before_writing(tmp_path: Path) -> None:
 def write_expert_set(
     folder: Path, n: int, *, images: bool = True, failures: tuple[int, ...] = ()
 ) -> list[Any]:
-    """An expert set written with the project's own writers (s2r_cli.episodes / expert_set)."""
+    """An expert set written with the project's own writers (s2r_cli.experts.episodes / expert_set)."""
     from s2r_cli.config import Config
-    from s2r_cli.episodes import ExpertEpisode, episode_filename, save_episode
-    from s2r_cli.expert_set import Manifest, ManifestEntry
+    from s2r_cli.experts.episodes import ExpertEpisode, episode_filename, save_episode
+    from s2r_cli.experts.expert_set import Manifest, ManifestEntry
     from s2r_cli.geometry.chunks import chain_open_loop
 
     folder.mkdir(parents=True)
@@ -418,13 +418,13 @@ def write_session(
     k: int = 4,
     image_gap: tuple[int, float] | None = None,
 ) -> list[dict[str, Any]]:
-    """A session (``s2r_cli.session``) of bags recorded by the project's EpisodeRecorder, in
+    """A session (``s2r_cli.storage.session``) of bags recorded by the project's EpisodeRecorder, in
     time order as a replay does: state at 100 Hz, then at each action start a chunk (every k),
     target and image.
     ``image_gap=(i, dt)`` records the image of action ``i`` ``dt`` seconds late."""
     from s2r_cli.backends.base import RobotState
     from s2r_cli.recording.writer import EpisodeRecorder
-    from s2r_cli.session import Session
+    from s2r_cli.storage.session import Session
 
     session = Session.create(
         folder,
@@ -626,7 +626,7 @@ def test_partial_episode_is_discarded_not_encoded_into_the_next(tmp_path: Path) 
 def generated_experts(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real expert set from ``generate_expert_set`` (PyBullet), with images, 64x64 camera."""
     from s2r_cli.config import load_config
-    from s2r_cli.generate import generate_expert_set
+    from s2r_cli.experts.generate import generate_expert_set
     from s2r_cli.tasks import parse_tasks
 
     out = tmp_path_factory.mktemp("gen") / "experts"
@@ -637,7 +637,7 @@ def generated_experts(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.mark.slow
 def test_generated_expert_set_exports_and_matches(generated_experts: Path, tmp_path: Path) -> None:
-    from s2r_cli.expert_set import load_expert_set
+    from s2r_cli.experts.expert_set import load_expert_set
 
     experts = load_expert_set(generated_experts)
     out = tmp_path / "sim"
@@ -652,7 +652,7 @@ def test_generated_expert_set_exports_and_matches(generated_experts: Path, tmp_p
 @pytest.mark.slow
 def test_sim_replay_session_exports_and_matches(generated_experts: Path, tmp_path: Path) -> None:
     from s2r_cli.config import load_config
-    from s2r_cli.replay import replay_session
+    from s2r_cli.rollout.replay import replay_session
 
     cfg = load_config(overrides=["camera.width=64", "camera.height=64"])
     session = tmp_path / "runs" / "sim"
@@ -699,9 +699,9 @@ class _RefusedFirstTrial:
 
 def test_trial_stopped_at_chunk_0_is_a_skipped_zero_frame_episode(tmp_path: Path) -> None:
     from s2r_cli.config import load_config
-    from s2r_cli.evaluate import evaluate_policy
+    from s2r_cli.evaluate.engine import evaluate_policy
     from s2r_cli.recording.reader import read_episode_bag
-    from s2r_cli.session import Session
+    from s2r_cli.storage.session import Session
 
     cfg = load_config(overrides=["camera.width=64", "camera.height=64"])
     run = tmp_path / "runs" / "eval"

@@ -20,7 +20,7 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from s2r_cli.backends.franky_driver import (
+from s2r_cli.backends.franky.driver import (
     GRIPPER_PORT,
     ROBOT_PORT,
     FrankyDriver,
@@ -251,7 +251,7 @@ def test_replay_on_a_silent_fr3_is_one_line_and_quick(
 def test_franky_sim_answers_the_probe_and_franky_connects_after_it() -> None:
     """The probe's Connect and hang-up leave franky-sim (one client at a time) ready for
     franky: probe both ports repeatedly, then connect the driver and read the ready pose."""
-    from s2r_cli.backends.lab_server import LabServer
+    from s2r_cli.backends.lab.server import LabServer
     from s2r_cli.config import Config
 
     cfg = Config()

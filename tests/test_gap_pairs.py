@@ -13,8 +13,9 @@ import pytest
 from s2r_cli.backends.base import RobotState
 from s2r_cli.config import Config, load_config
 from s2r_cli.errors import InputError, S2RError, SessionError
-from s2r_cli.evaluate import evaluate_policy
-from s2r_cli.expert_set import load_expert_set
+from s2r_cli.evaluate.engine import evaluate_policy
+from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.experts.generate import generate_expert_set
 from s2r_cli.gap import GapConfig, build_gap_report
 from s2r_cli.gap.pairs import (
     TARGET_TOLERANCE_M,
@@ -23,10 +24,9 @@ from s2r_cli.gap.pairs import (
     sim_target_path,
     target_object,
 )
-from s2r_cli.generate import generate_expert_set
 from s2r_cli.recording.reader import read_episode_bag
 from s2r_cli.recording.writer import EpisodeRecorder
-from s2r_cli.session import Session
+from s2r_cli.storage.session import Session
 from s2r_cli.tasks import ALL_TASKS
 
 T0 = 500.0  # backend clock at the start of each episode

@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from s2r_cli.config import Config
+from s2r_cli.experts.generate import generate_expert_set
 from s2r_cli.gap import GapConfig, build_gap_report, write_report
-from s2r_cli.generate import generate_expert_set
-from s2r_cli.replay import replay_session
+from s2r_cli.rollout.replay import replay_session
 from s2r_cli.tasks import ALL_TASKS
 
 pytestmark = pytest.mark.slow

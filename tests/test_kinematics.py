@@ -14,9 +14,7 @@ from hypothesis import strategies as st
 from pybullet_utils import bullet_client
 
 from s2r_cli.errors import PoseError, UnreachableError
-from s2r_cli.geometry.pose import compose, normalize_quat, quat_from_axis_angle, quat_mul
-from s2r_cli.geometry.pose import quat_to_matrix as q2R
-from s2r_cli.kinematics import (
+from s2r_cli.geometry.kinematics import (
     JOINT_NAMES,
     Q_MAX_RAD,
     Q_MIN_RAD,
@@ -24,6 +22,8 @@ from s2r_cli.kinematics import (
     FR3Kinematics,
     in_limits_violation,
 )
+from s2r_cli.geometry.pose import compose, normalize_quat, quat_from_axis_angle, quat_mul
+from s2r_cli.geometry.pose import quat_to_matrix as q2R
 
 # Hypothesis runs derandomized: the same examples every run, so CI cannot flake on a new draw.
 PROPERTY = settings(max_examples=150, deadline=None, derandomize=True)

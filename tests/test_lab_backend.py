@@ -20,12 +20,12 @@ import numpy as np
 import pytest
 
 from s2r_cli.backends.base import RobotState
-from s2r_cli.backends.fr3 import FR3Backend, HumanOperator, OpenCVCamera, fit_frame
-from s2r_cli.backends.franky_driver import FrankyDriver, FrankyDriverConfig
-from s2r_cli.backends.lab import LabBackend, draw_placement_error
-from s2r_cli.backends.lab_render import LabRenderOptions, render_xml
-from s2r_cli.backends.lab_scene import CAMERA_NAME, add_lab_scene, camera_xyaxes, joint_name
-from s2r_cli.backends.lab_server import LabServer, LabServerOptions, loopback_candidates
+from s2r_cli.backends.franky.driver import FrankyDriver, FrankyDriverConfig
+from s2r_cli.backends.franky.fr3 import FR3Backend, HumanOperator, OpenCVCamera, fit_frame
+from s2r_cli.backends.lab.backend import LabBackend, draw_placement_error
+from s2r_cli.backends.lab.render import LabRenderOptions, render_xml
+from s2r_cli.backends.lab.scene import CAMERA_NAME, add_lab_scene, camera_xyaxes, joint_name
+from s2r_cli.backends.lab.server import LabServer, LabServerOptions, loopback_candidates
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError
 from s2r_cli.geometry.pose import quat_angle
@@ -242,7 +242,7 @@ def test_ready_state(lab: LabBackend) -> None:
 
 @pytest.mark.slow
 def test_tcp_matches_kinematics(lab: LabBackend) -> None:
-    kinematics = pytest.importorskip("s2r_cli.kinematics")
+    kinematics = pytest.importorskip("s2r_cli.geometry.kinematics")
     kin = kinematics.FR3Kinematics(lab.config.robot.tcp_offset_m, lab.config.robot.tcp_yaw_rad)
     s = _settle(lab.driver)
     T = np.asarray(kin.fk(s.q_rad))
@@ -290,8 +290,8 @@ class HookLog:
 def test_dense_path_is_one_continuous_motion_with_waypoint_hooks(
     lab: LabBackend, kind: str
 ) -> None:
+    from s2r_cli.geometry.kinematics import FR3Kinematics
     from s2r_cli.geometry.pose import interpolate_path
-    from s2r_cli.kinematics import FR3Kinematics
 
     d = lab.driver
     kin = FR3Kinematics(lab.config.robot.tcp_offset_m, lab.config.robot.tcp_yaw_rad)
@@ -464,7 +464,7 @@ def test_no_process_left_after_exception() -> None:
 _PARENT_SCRIPT = textwrap.dedent(
     """
     import os, signal, sys, time
-    from s2r_cli.backends.lab import LabBackend
+    from s2r_cli.backends.lab.backend import LabBackend
     from s2r_cli.config import Config
     lab = LabBackend(Config())
     print(" ".join(map(str, lab.pids)), flush=True)

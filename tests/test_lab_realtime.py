@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from s2r_cli.backends.lab import LabBackend
-from s2r_cli.backends.lab_server import LabServerOptions
+from s2r_cli.backends.lab.backend import LabBackend
+from s2r_cli.backends.lab.server import LabServerOptions
 from s2r_cli.cli.app import app
 from s2r_cli.gap import GapConfig, build_gap_report
-from s2r_cli.session import Session
+from s2r_cli.storage.session import Session
 
 pytestmark = pytest.mark.slow
 runner = CliRunner()

@@ -15,10 +15,10 @@ import math
 import numpy as np
 import pytest
 
-from s2r_cli.backends import lab_server
-from s2r_cli.backends.lab_scene import LabSceneExtras, add_lab_scene
-from s2r_cli.backends.lab_state import N_FLOATS, STATE_FLOATS
-from s2r_cli.backends.lab_tick import PACKET_BYTES, LabTick
+from s2r_cli.backends.lab import server as lab_server
+from s2r_cli.backends.lab.scene import LabSceneExtras, add_lab_scene
+from s2r_cli.backends.lab.state import N_FLOATS, STATE_FLOATS
+from s2r_cli.backends.lab.tick import PACKET_BYTES, LabTick
 from s2r_cli.config import Config
 
 franky_sim = pytest.importorskip("franky_sim")
@@ -177,7 +177,7 @@ def test_fast_tick_reproduces_franky_sim_tick():
 
 
 def test_udp_command_size_matches_franky_sim():
-    from s2r_cli.backends import lab_tick
+    from s2r_cli.backends.lab import tick as lab_tick
 
     assert UDPCommand.STRUCT.size == lab_tick._UDP_COMMAND_BYTES
 

@@ -407,7 +407,7 @@ def test_scripted_policy_serves_a_client_that_never_resets() -> None:
 
 
 def test_expert_policy_finds_its_episode_by_the_scene(expert_set: Path) -> None:
-    from s2r_cli.expert_set import load_expert_set
+    from s2r_cli.experts.expert_set import load_expert_set
 
     experts = load_expert_set(expert_set)
     eid = next(i for i, (_, e) in experts.entries.items() if e.task == "push_right_blue")

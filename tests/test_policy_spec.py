@@ -9,8 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from s2r_cli.episodes import ExpertEpisode
 from s2r_cli.errors import EpisodeFileError, InputError, PolicyError
+from s2r_cli.experts.episodes import ExpertEpisode
 from s2r_cli.geometry.chunks import check_chunk
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext, Policy
@@ -193,7 +193,7 @@ def test_scripted_policy_refuses_unknown_tasks_and_missing_cubes() -> None:
 @pytest.fixture(scope="module")
 def expert_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from s2r_cli.config import Config
-    from s2r_cli.generate import generate_expert_set
+    from s2r_cli.experts.generate import generate_expert_set
     from s2r_cli.tasks import parse_tasks
 
     out = tmp_path_factory.mktemp("experts") / "set"
@@ -217,7 +217,7 @@ def _episode_obs(
 
 @pytest.mark.slow
 def test_expert_policy_serves_the_chunks_of_each_episode(expert_set: Path) -> None:
-    from s2r_cli.expert_set import load_expert_set
+    from s2r_cli.experts.expert_set import load_expert_set
 
     episodes = load_expert_set(expert_set)
     policy = make_policy("expert", PolicyResources(expert_set=expert_set))
@@ -239,7 +239,7 @@ def test_expert_policy_serves_the_chunks_of_each_episode(expert_set: Path) -> No
 @pytest.mark.slow
 def test_scripted_policy_with_perfect_tracking_reproduces_the_expert(expert_set: Path) -> None:
     """Closed loop from the expert's target poses with the cubes unmoved = the open-loop expert."""
-    from s2r_cli.expert_set import load_expert_set
+    from s2r_cli.experts.expert_set import load_expert_set
 
     episodes = load_expert_set(expert_set)
     policy = make_policy("scripted")

@@ -7,7 +7,7 @@ import pytest
 from s2r_cli.backends.realtime import TICK_S, RealtimeBound, RealtimeFigures, RealtimeMeter
 from s2r_cli.errors import BackendError
 from s2r_cli.gap.pairs import realtime_problem
-from s2r_cli.session import EpisodeEntry
+from s2r_cli.storage.session import EpisodeEntry
 
 
 def run(meter: RealtimeMeter, n: int, dt_wall_s: float, *, motion=True, new_command=True, t0=0.0):

@@ -13,9 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from s2r_cli import atomic
 from s2r_cli.errors import SessionError
-from s2r_cli.session import INDEX_NAME, EpisodeEntry, Session
+from s2r_cli.storage import atomic
+from s2r_cli.storage.session import INDEX_NAME, EpisodeEntry, Session
 
 IDENTITY = dict(kind="replay", backend="lab", executor="ik_joint")
 
@@ -220,7 +220,7 @@ def test_ctrl_c_during_the_write_is_delivered_after_it(
 
 SIGINT_SCRIPT = """
 import sys
-from s2r_cli.session import Session
+from s2r_cli.storage.session import Session
 s = Session.create(sys.argv[1], kind="replay", experts=None, backend="lab", executor="ik",
                    config={"pad": "x" * 20000})
 print("ready", flush=True)

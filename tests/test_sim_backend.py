@@ -10,11 +10,17 @@ import numpy as np
 import pytest
 
 from s2r_cli.backends.base import F64, RobotState
-from s2r_cli.backends.sim import SimBackend, SimCommand, check_joint_path
-from s2r_cli.backends.sim_scene import SimSceneParams
+from s2r_cli.backends.sim.backend import SimBackend, SimCommand, check_joint_path
+from s2r_cli.backends.sim.scene import SimSceneParams
 from s2r_cli.errors import BackendError, ConfigError, SafetyError, UnreachableError
+from s2r_cli.geometry.kinematics import (
+    DQ_MAX_RAD_S,
+    Q_MAX_RAD,
+    Q_MIN_RAD,
+    READY_Q_RAD,
+    FR3Kinematics,
+)
 from s2r_cli.geometry.pose import interpolate_path, quat_angle, quat_rotate
-from s2r_cli.kinematics import DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD, READY_Q_RAD, FR3Kinematics
 
 CUBE_Z = 0.025
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from s2r_cli.backends.waypoint_timing import (
+from s2r_cli.backends.franky.waypoint_timing import (
     WaypointProgress,
     cartesian_features,
     cartesian_twists,

@@ -59,20 +59,20 @@ def open_backend(name: str, config: Config, options: BackendOptions | None = Non
     """Start/connect the backend ``name``; the caller must ``close()`` it."""
     options = options or BackendOptions()
     if name == "sim":
-        from s2r_cli.backends.sim import SimBackend
-        from s2r_cli.kinematics import FR3Kinematics
-        from s2r_cli.sim_params import sim_params_from_config
+        from s2r_cli.backends.sim.backend import SimBackend
+        from s2r_cli.backends.sim.params import sim_params_from_config
+        from s2r_cli.geometry.kinematics import FR3Kinematics
 
         kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
         return SimBackend(
             sim_params_from_config(config), success_fn(config), kin, config.camera.name
         )
     if name == "lab":
-        from s2r_cli.backends.lab import LabBackend
+        from s2r_cli.backends.lab.backend import LabBackend
 
         return LabBackend(config, success_fn(config))
     if name == "fr3":
-        from s2r_cli.backends.fr3 import FR3Backend
+        from s2r_cli.backends.franky.fr3 import FR3Backend
 
         if not options.robot_ip:
             raise InputError("--backend fr3 needs --robot-ip (the FR3's FCI address)")

@@ -31,10 +31,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.atomic import write_text_atomic
 from s2r_cli.errors import ExportError
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.geometry.chunks import ACTION_NAMES
+from s2r_cli.storage.atomic import write_text_atomic
 
 F64 = NDArray[np.float64]
 

@@ -118,7 +118,7 @@ class SessionSource:
     kind = "session"
 
     def __init__(self, path: Path, config: ExportConfig) -> None:
-        from s2r_cli.session import Session
+        from s2r_cli.storage.session import Session
 
         self.path = Path(path)
         self.config = config
@@ -223,7 +223,7 @@ class ExpertSetSource:
     kind = "expert set"
 
     def __init__(self, path: Path, config: ExportConfig) -> None:
-        from s2r_cli.expert_set import load_expert_set
+        from s2r_cli.experts.expert_set import load_expert_set
 
         self.path = Path(path)
         self.config = config

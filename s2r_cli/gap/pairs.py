@@ -40,13 +40,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
-from s2r_cli.episodes import ExpertEpisode
 from s2r_cli.errors import InputError, S2RError, SessionError
-from s2r_cli.expert_set import ExpertSet, load_expert_set
+from s2r_cli.experts.episodes import ExpertEpisode
+from s2r_cli.experts.expert_set import ExpertSet, load_expert_set
 from s2r_cli.gap.inputs import ExcludedEpisode, PairInput
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.reader import BagEpisode, read_episode_bag
-from s2r_cli.session import EpisodeEntry, Session
+from s2r_cli.storage.session import EpisodeEntry, Session
 
 F64 = NDArray[np.float64]
 

@@ -6,7 +6,7 @@ observation apart from counting requests: the t-th request of an episode gets ch
 
 Which episode: :meth:`ExpertPolicy.reset` with an :class:`EpisodeContext` whose ``episode_id``
 names it. The chunks come from a loader ``episode_id -> (m, k, 8)``; :meth:`from_expert_set`
-builds one over an expert-set folder (:func:`s2r_cli.expert_set.load_expert_set`), loading each
+builds one over an expert-set folder (:func:`s2r_cli.experts.expert_set.load_expert_set`), loading each
 episode only when it is used.
 
 Without an ``episode_id`` (a context naming only the task, as the policy server makes from the
@@ -69,7 +69,7 @@ class ExpertPolicy:
     def from_expert_set(cls, expert_dir: str | Path) -> ExpertPolicy:
         """An expert policy over an expert set (one folder, or a folder of shards), loading each
         episode's chunks (not its images) when a trial selects it."""
-        from s2r_cli.expert_set import load_expert_set
+        from s2r_cli.experts.expert_set import load_expert_set
 
         expert_set = load_expert_set(Path(expert_dir))
         tasks = {eid: entry.task for eid, (_, entry) in expert_set.entries.items()}

@@ -5,7 +5,7 @@ observation then carries ``observation/object_poses/<name>``). Each request re-p
 *measured* TCP pose and the *current* cube poses, so it recovers from the tracking and physics
 differences that break an open-loop replay. On ``fr3`` there are no poses and it refuses.
 
-The planning itself is the scripted expert's (:class:`s2r_cli.expert.ScriptedPusher`): the same
+The planning itself is the scripted expert's (:class:`s2r_cli.experts.scripted.ScriptedPusher`): the same
 reach-behind, descend, push, retract schedule, asked for the next chunk from the current state
 (:func:`expert_planner`). With the cube where the expert episode had it and the TCP at the start
 pose, its first chunk is the expert's first chunk.
@@ -57,10 +57,10 @@ class PushPlanner(Protocol):
 
 def expert_planner(config: Config | None = None) -> PushPlanner:
     """The scripted expert's closed-loop planning as a :class:`PushPlanner`:
-    :meth:`s2r_cli.expert.ScriptedPusher.next_chunk` from the measured TCP pose and the current
+    :meth:`s2r_cli.experts.scripted.ScriptedPusher.next_chunk` from the measured TCP pose and the current
     position of the task's cube (object name = the task's colour)."""
     from s2r_cli.config import Config
-    from s2r_cli.expert import ScriptedPusher
+    from s2r_cli.experts.scripted import ScriptedPusher
     from s2r_cli.tasks import task_by_name
 
     cfg = config if config is not None else Config()

@@ -46,13 +46,13 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
 
 from s2r_cli import __version__
-from s2r_cli.atomic import deferred_sigint, fsync_dir
 from s2r_cli.backends.base import RobotState
 from s2r_cli.errors import BagError
-from s2r_cli.jsonable import json_default
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.cdr import CdrEncoder, stamp_ns, typestore
 from s2r_cli.recording.paths import PARTIAL_MARK, aborted_path, partial_root
+from s2r_cli.storage.atomic import deferred_sigint, fsync_dir
+from s2r_cli.storage.jsonable import json_default
 
 #: Keys the caller's episode metadata must contain (values may be ``None`` where unknown).
 REQUIRED_METADATA_KEYS = (

@@ -10,8 +10,8 @@ from rich.table import Table
 
 from s2r_cli.backends.factory import BackendOptions, open_backend
 from s2r_cli.cli.common import CameraOpt, ConfigOpt, RobotIpOpt, SetOpt, build_config, console
-from s2r_cli.expert_set import load_expert_set
-from s2r_cli.replay import EpisodeRunner
+from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.rollout.runner import EpisodeRunner
 
 
 def calibrate(

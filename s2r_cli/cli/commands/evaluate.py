@@ -21,7 +21,7 @@ from s2r_cli.cli.common import (
     console,
     progress,
 )
-from s2r_cli.evaluate import EvaluationSummary, TaskSummary, evaluate_policy
+from s2r_cli.evaluate.engine import EvaluationSummary, TaskSummary, evaluate_policy
 from s2r_cli.policy.protocol import API_KEY_ENV
 
 

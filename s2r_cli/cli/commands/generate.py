@@ -10,8 +10,8 @@ import typer
 from rich.table import Table
 
 from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console, progress
-from s2r_cli.expert_set import Shard
-from s2r_cli.generate import EpisodeOutcome, GenerationSummary, generate_expert_set
+from s2r_cli.experts.expert_set import Shard
+from s2r_cli.experts.generate import EpisodeOutcome, GenerationSummary, generate_expert_set
 from s2r_cli.tasks import parse_tasks
 
 

@@ -20,8 +20,8 @@ from s2r_cli.cli.common import (
     console,
     progress,
 )
-from s2r_cli.replay import ReplaySummary, replay_session
-from s2r_cli.session import Session
+from s2r_cli.rollout.replay import ReplaySummary, replay_session
+from s2r_cli.storage.session import Session
 
 STATUS_STYLE = {"success": "green", "failure": "red", "aborted": "yellow"}
 

@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from s2r_cli.errors import EpisodeFileError, S2RError
 from s2r_cli.geometry.chunks import check_chunk
 from s2r_cli.geometry.pose import check_pose
-from s2r_cli.npzio import write_npz
+from s2r_cli.storage.npz import write_npz
 
 F64 = NDArray[np.float64]
 

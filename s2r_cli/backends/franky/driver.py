@@ -4,7 +4,7 @@ One class, no knowledge of which side of the gap it is on: ``lab`` points it at 
 address, ``fr3`` at the robot's IP. Decisions:
 
 * **Measured TCP = FK(measured q)** with the project's one kinematic model
-  (:class:`~s2r_cli.kinematics.FR3Kinematics`, flange + ``tcp_offset_m``, ``tcp_yaw_rad``), not
+  (:class:`~s2r_cli.geometry.kinematics.FR3Kinematics`, flange + ``tcp_offset_m``, ``tcp_yaw_rad``), not
   the robot's ``O_T_EE``: franky-sim 1.0.4 reports the *desired* pose there (its Pinocchio
   ``data.oMf`` element is aliased and overwritten by the FK of ``q_d`` in the same step; measured
   here: ``O_T_EE`` == FK(``q_d``) to 1e-6 mm while lagging FK(``q``) by up to 2 cm). On a real FR3
@@ -41,18 +41,18 @@ from dataclasses import dataclass
 import numpy as np
 
 from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
-from s2r_cli.backends.realtime import RealtimeViolation
-from s2r_cli.backends.waypoint_timing import (
+from s2r_cli.backends.franky.waypoint_timing import (
     WaypointProgress,
     align_feature,
     cartesian_features,
     cartesian_twists,
     joint_velocities,
 )
+from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError
+from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.geometry.pose import check_pose, quat_angle, quat_rotate
-from s2r_cli.kinematics import FR3Kinematics
 
 #: libfranka's TCP command ports (robot, gripper).
 ROBOT_PORT = 1337

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 import pinocchio as pin
 
-from s2r_cli.backends.lab_state import (
+from s2r_cli.backends.lab.state import (
     DYNAMIC_OFFSETS,
     N_FLOATS,
     STATE_FLOATS,

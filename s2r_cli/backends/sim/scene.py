@@ -2,7 +2,7 @@
 
 The world origin is the robot base, which sits on the table top (``z = 0``). The arm is the
 Panda URDF shipped with ``pybullet_data`` (Panda and FR3 share the DH parameters) with the FR3
-joint limits of ``s2r_cli.kinematics`` written into the engine (``changeDynamics``), so PyBullet
+joint limits of ``s2r_cli.geometry.kinematics`` written into the engine (``changeDynamics``), so PyBullet
 itself stops a joint at the FR3 limit. The hand TCP is not a URDF link: it is the ``panda_hand``
 link frame (flange rotated -pi/4 about z) moved ``tcp_offset_m`` along its z axis, the same
 definition as the Pinocchio model (the URDF's ``panda_grasptarget`` sits at 0.105 m, not 0.1034).
@@ -19,7 +19,7 @@ from typing import NamedTuple
 import numpy as np
 import pybullet_data
 
-from s2r_cli.backends.quiet_pybullet import p
+from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.errors import ConfigError
 
 Vec3 = tuple[float, float, float]

@@ -30,7 +30,7 @@ Trial ids: ``trial * 4 + task_index`` (``task_index`` in :data:`s2r_cli.tasks.AL
 adding trials or tasks to a session later never renumbers the finished ones; with an expert set,
 the expert episode ids (``gap-report`` pairs by id).
 
-Recording and the session folder are exactly replay's (:mod:`s2r_cli.rollout`): one bag per
+Recording and the session folder are exactly replay's (:mod:`s2r_cli.rollout.runner`): one bag per
 trial with the same topics and metadata keys (plus ``policy``, ``trial``, ``seed``), and
 ``session.json`` of kind ``evaluate``. On top, ``evaluation.json`` holds the policy, the seed,
 per-trial details (chunks run, inference times) and the per-task success rates with Wilson 95 %
@@ -52,7 +52,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.atomic import write_text_atomic
 from s2r_cli.backends.factory import BACKENDS, BackendOptions, open_backend
 from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.config import Config
@@ -66,18 +65,17 @@ from s2r_cli.errors import (
     SessionError,
     choices,
 )
-from s2r_cli.executor import ActionPlan, Executor, Plan
-from s2r_cli.expert import ScriptedPusher
-from s2r_cli.expert_set import ExpertSet, load_expert_set
+from s2r_cli.execution.executor import ActionPlan, Executor, Plan, plan_open_loop
+from s2r_cli.experts.expert_set import ExpertSet, load_expert_set
+from s2r_cli.experts.scripted import ScriptedPusher
 from s2r_cli.geometry.chunks import check_chunk, chunk2traj
-from s2r_cli.kinematics import FR3Kinematics
+from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.metrics.stats import wilson_interval
-from s2r_cli.open_loop import plan_open_loop
 from s2r_cli.policy.base import EpisodeContext, Policy
 from s2r_cli.policy.protocol import check_reply, make_observation
 from s2r_cli.policy.spec import PolicyResources, make_policy, parse_spec
 from s2r_cli.recording.writer import EpisodeRecorder
-from s2r_cli.rollout import (
+from s2r_cli.rollout.runner import (
     EpisodeRunner,
     EpisodeTape,
     EventFn,
@@ -85,7 +83,8 @@ from s2r_cli.rollout import (
     episode_metadata,
     mark_aborted,
 )
-from s2r_cli.session import Session
+from s2r_cli.storage.atomic import write_text_atomic
+from s2r_cli.storage.session import Session
 from s2r_cli.tasks import ALL_TASKS, Task, parse_tasks, sample_scene
 
 F64 = NDArray[np.float64]

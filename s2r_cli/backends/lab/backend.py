@@ -33,10 +33,10 @@ from typing import Any
 import numpy as np
 
 from s2r_cli.backends.base import F64
-from s2r_cli.backends.franky_driver import FrankyDriver, FrankyDriverConfig
-from s2r_cli.backends.lab_render import LabCamera, LabRenderer, LabRenderOptions
-from s2r_cli.backends.lab_scene import LabSceneExtras
-from s2r_cli.backends.lab_server import (
+from s2r_cli.backends.franky.driver import FrankyDriver, FrankyDriverConfig
+from s2r_cli.backends.lab.render import LabCamera, LabRenderer, LabRenderOptions
+from s2r_cli.backends.lab.scene import LabSceneExtras
+from s2r_cli.backends.lab.server import (
     LabServer,
     LabServerOptions,
     ServerStats,

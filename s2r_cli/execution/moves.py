@@ -9,10 +9,10 @@ from numpy.typing import NDArray
 
 from s2r_cli.backends.base import RobotDriver
 from s2r_cli.errors import SafetyError
-from s2r_cli.executor import Executor
+from s2r_cli.execution.executor import Executor
 from s2r_cli.geometry.chunks import TargetChunk
+from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.geometry.pose import interpolate_path
-from s2r_cli.kinematics import FR3Kinematics
 
 F64 = NDArray[np.float64]
 

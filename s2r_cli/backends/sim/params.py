@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from s2r_cli.backends.sim_scene import SimSceneParams
+from s2r_cli.backends.sim.scene import SimSceneParams
 from s2r_cli.config import Config
 
 

@@ -1,6 +1,6 @@
 """``s2r generate-experts``: scripted push experts executed in PyBullet, one file per episode.
 
-Work is split by episode id (see :mod:`s2r_cli.expert_set`); each worker process owns one
+Work is split by episode id (see :mod:`s2r_cli.experts.expert_set`); each worker process owns one
 PyBullet world and writes finished episodes itself (atomically), the parent keeps the manifest.
 An episode is planned, executed and judged; a failed attempt resamples the scene from the
 episode's own random stream, up to ``expert.max_attempts`` times, and only successful episodes
@@ -18,13 +18,13 @@ from pathlib import Path
 import numpy as np
 
 from s2r_cli import __version__
-from s2r_cli.backends.sim import SimBackend
+from s2r_cli.backends.sim.backend import SimBackend
+from s2r_cli.backends.sim.params import sim_params_from_config
 from s2r_cli.config import Config
-from s2r_cli.episodes import ExpertEpisode, episode_filename, load_episode, save_episode
 from s2r_cli.errors import EpisodeFileError, InputError, S2RError
-from s2r_cli.executor import Executor
-from s2r_cli.expert import ScriptedPusher
-from s2r_cli.expert_set import (
+from s2r_cli.execution.executor import Executor, plan_open_loop
+from s2r_cli.experts.episodes import ExpertEpisode, episode_filename, load_episode, save_episode
+from s2r_cli.experts.expert_set import (
     MANIFEST,
     EpisodeSpec,
     Manifest,
@@ -33,11 +33,10 @@ from s2r_cli.expert_set import (
     episode_specs,
     read_manifest,
 )
-from s2r_cli.kinematics import FR3Kinematics
-from s2r_cli.open_loop import plan_open_loop
-from s2r_cli.sim_params import sim_params_from_config
+from s2r_cli.experts.scripted import ScriptedPusher
+from s2r_cli.geometry.kinematics import FR3Kinematics
+from s2r_cli.recording.trace import TraceRecorder
 from s2r_cli.tasks import Task, judge_success, sample_scene
-from s2r_cli.trace import TraceRecorder
 
 
 @dataclass(frozen=True)

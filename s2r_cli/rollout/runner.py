@@ -13,7 +13,7 @@ once:
 * :func:`mark_aborted` — stop the arm and mark an interrupted episode for a rerun.
 
 The open-loop replay itself (one plan for the whole episode) is :meth:`EpisodeRunner.execute`;
-the closed loop (one plan per chunk, from the measured pose) is :mod:`s2r_cli.evaluate`.
+the closed loop (one plan per chunk, from the measured pose) is :mod:`s2r_cli.evaluate.engine`.
 """
 
 from __future__ import annotations
@@ -32,15 +32,19 @@ from numpy.typing import ArrayLike, NDArray
 from s2r_cli.backends.base import RobotDriver, RobotState
 from s2r_cli.backends.factory import Backend
 from s2r_cli.backends.realtime import RealtimeFigures, RealtimeViolation
-from s2r_cli.calibrate import CalibrationResult, ObjectPlacement, PlacementTargets, calibrate_scene
 from s2r_cli.config import Config
-from s2r_cli.episodes import ExpertEpisode
-from s2r_cli.executor import ActionPlan, Executor, Plan
-from s2r_cli.kinematics import FR3Kinematics
-from s2r_cli.motion import move_tcp_through, move_to_joints
-from s2r_cli.open_loop import plan_open_loop
+from s2r_cli.execution.executor import ActionPlan, Executor, Plan, plan_open_loop
+from s2r_cli.execution.moves import move_tcp_through, move_to_joints
+from s2r_cli.experts.episodes import ExpertEpisode
+from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.recording.writer import EpisodeRecorder
-from s2r_cli.session import Session
+from s2r_cli.rollout.calibrate import (
+    CalibrationResult,
+    ObjectPlacement,
+    PlacementTargets,
+    calibrate_scene,
+)
+from s2r_cli.storage.session import Session
 
 F64 = NDArray[np.float64]
 EventFn = Callable[[str], None]

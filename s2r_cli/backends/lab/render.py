@@ -28,15 +28,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.backends.child_process import (
+from s2r_cli.backends.lab.child_process import (
     ParentWatch,
     child_main,
     recv_until,
     spawn_child,
     stop_child,
 )
-from s2r_cli.backends.lab_scene import CAMERA_NAME
-from s2r_cli.backends.lab_server import LabServer
+from s2r_cli.backends.lab.scene import CAMERA_NAME
+from s2r_cli.backends.lab.server import LabServer
 from s2r_cli.errors import BackendError
 
 RENDER_ENV = {"MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl", "LP_NUM_THREADS": "1"}

@@ -12,7 +12,7 @@ own child is on the other end) for what belongs to the *lab*, not to the robot p
 * ``rt_reset`` / ``rt``: start an episode's real-time account / read it
   (:class:`~s2r_cli.backends.realtime.RealtimeFigures`).
 
-The tick itself is :class:`~s2r_cli.backends.lab_tick.LabTick` (franky-sim's robot without its
+The tick itself is :class:`~s2r_cli.backends.lab.tick.LabTick` (franky-sim's robot without its
 per-tick Python machinery). The loop keeps absolute 1 ms deadlines and watches itself against a
 :class:`~s2r_cli.backends.realtime.RealtimeBound`: when it cannot keep real time during a robot
 motion, it stops the motion as a real FR3's communication-constraints reflex would, and the
@@ -43,15 +43,15 @@ from typing import Any
 
 import numpy as np
 
-from s2r_cli.backends.child_process import ParentWatch, child_main, spawn_child, stop_child
-from s2r_cli.backends.lab_scene import (
+from s2r_cli.backends.lab.child_process import ParentWatch, child_main, spawn_child, stop_child
+from s2r_cli.backends.lab.scene import (
     LabSceneExtras,
     add_lab_scene,
     joint_name,
     quat_wxyz_from_xyzw,
     quat_xyzw_from_wxyz,
 )
-from s2r_cli.backends.lab_tick import LabTick
+from s2r_cli.backends.lab.tick import LabTick
 from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures, RealtimeMeter
 from s2r_cli.config import CameraConfig, SceneConfig
 from s2r_cli.errors import BackendError

@@ -20,10 +20,10 @@ from numpy.typing import NDArray
 from s2r_cli.backends.base import RobotDriver, StateListener
 from s2r_cli.config import ExecutorConfig, SafetyConfig
 from s2r_cli.errors import SafetyError
-from s2r_cli.geometry.chunks import TargetChunk
+from s2r_cli.execution.safety import check_action_steps, check_poses_in_workspace, check_speed
+from s2r_cli.geometry.chunks import TargetChunk, chain_open_loop
+from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.geometry.pose import check_pose, interpolate_unchecked
-from s2r_cli.kinematics import FR3Kinematics
-from s2r_cli.safety import check_action_steps, check_poses_in_workspace, check_speed
 
 F64 = NDArray[np.float64]
 
@@ -165,3 +165,17 @@ def _runs(actions: tuple[ActionPlan, ...]) -> list[list[ActionPlan]]:
         else:
             runs[-1].append(a)
     return runs
+
+
+def plan_open_loop(
+    executor: Executor,
+    T_base_start: F64,
+    q_start_rad: F64,
+    chunks: F64,
+    gripper_closed_start: bool = False,
+) -> Plan:
+    """Chain the chunks on their targets (paper eq. 5) and plan the whole episode."""
+    targets = chain_open_loop(T_base_start, chunks)
+    return executor.plan(
+        T_base_start, q_start_rad, targets, gripper_closed_start, label="expert target"
+    )

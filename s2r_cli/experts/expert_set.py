@@ -19,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from s2r_cli.config import Config, config_from_dict
-from s2r_cli.episodes import ExpertEpisode, load_episode
 from s2r_cli.errors import EpisodeFileError, InputError
+from s2r_cli.experts.episodes import ExpertEpisode, load_episode
 from s2r_cli.tasks import ALL_TASKS, Task
 
 MANIFEST = "manifest.json"

@@ -18,15 +18,14 @@ import numpy as np
 from s2r_cli.backends.factory import BackendOptions, open_backend
 from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.config import Config
-from s2r_cli.episodes import ExpertEpisode
 from s2r_cli.errors import InputError, S2RError
-from s2r_cli.executor import Executor, Plan
-from s2r_cli.expert_set import ExpertSet, load_expert_set
-from s2r_cli.kinematics import FR3Kinematics
-from s2r_cli.open_loop import plan_open_loop
+from s2r_cli.execution.executor import Executor, Plan, plan_open_loop
+from s2r_cli.experts.episodes import ExpertEpisode
+from s2r_cli.experts.expert_set import ExpertSet, load_expert_set
+from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.recording.writer import EpisodeRecorder
-from s2r_cli.rollout import EpisodeRunner, EventFn, episode_metadata, mark_aborted
-from s2r_cli.session import Session
+from s2r_cli.rollout.runner import EpisodeRunner, EventFn, episode_metadata, mark_aborted
+from s2r_cli.storage.session import Session
 
 __all__ = [
     "EpisodeResult",

@@ -2,7 +2,7 @@
 
 ``session.json`` is the index of what is finished. It is rewritten atomically after every
 episode (temporary file + ``os.replace``, Ctrl-C deferred during the write: see
-:mod:`s2r_cli.atomic`), so an interrupted or crashed run always leaves the index of the
+:mod:`s2r_cli.storage.atomic`), so an interrupted or crashed run always leaves the index of the
 episodes finished before it. Rerunning the same command resumes: finished episodes (``success``
 or ``failure``) are skipped, ``aborted`` and unrecorded ones are (re)done.
 
@@ -27,10 +27,10 @@ from typing import Any, Literal
 import numpy as np
 
 from s2r_cli import __version__
-from s2r_cli.atomic import write_text_atomic
 from s2r_cli.errors import SessionError, choices
-from s2r_cli.jsonable import json_default
 from s2r_cli.recording.paths import aborted_path
+from s2r_cli.storage.atomic import write_text_atomic
+from s2r_cli.storage.jsonable import json_default
 
 FORMAT = "s2r-session"
 FORMAT_VERSION = 1

@@ -32,8 +32,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
-from s2r_cli.backends.quiet_pybullet import p
-from s2r_cli.backends.sim_scene import (
+from s2r_cli.backends.sim.quiet_pybullet import p
+from s2r_cli.backends.sim.scene import (
     HAND_YAW_RAD,
     SceneIds,
     SimSceneParams,
@@ -41,11 +41,11 @@ from s2r_cli.backends.sim_scene import (
     camera_matrices,
 )
 from s2r_cli.errors import BackendError, SafetyError, choices
+from s2r_cli.geometry.kinematics import DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD, READY_Q_RAD
 from s2r_cli.geometry.pose import check_pose, interpolate
-from s2r_cli.kinematics import DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD, READY_Q_RAD
 
 if TYPE_CHECKING:
-    from s2r_cli.kinematics import FR3Kinematics
+    from s2r_cli.geometry.kinematics import FR3Kinematics
 
 #: ``success_fn(task, initial_poses, final_poses) -> (success, one-line reason)``; the rule lives
 #: in ``s2r_cli.tasks``.
@@ -340,7 +340,7 @@ class SimDriver:
 
     def _kinematics(self) -> FR3Kinematics:
         if self._kin is None:
-            from s2r_cli.kinematics import FR3Kinematics
+            from s2r_cli.geometry.kinematics import FR3Kinematics
 
             prm = self._sim.params
             self._kin = FR3Kinematics(prm.tcp_offset_m, prm.tcp_yaw_rad)

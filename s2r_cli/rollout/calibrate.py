@@ -17,9 +17,9 @@ from numpy.typing import NDArray
 
 from s2r_cli.backends.factory import Backend
 from s2r_cli.config import Config
-from s2r_cli.episodes import ExpertEpisode
-from s2r_cli.executor import Executor
-from s2r_cli.motion import move_tcp_through
+from s2r_cli.execution.executor import Executor
+from s2r_cli.execution.moves import move_tcp_through
+from s2r_cli.experts.episodes import ExpertEpisode
 
 F64 = NDArray[np.float64]
 StepFn = Callable[[str], None]

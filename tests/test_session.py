@@ -270,3 +270,27 @@ def test_sigint_to_a_writing_process_leaves_a_valid_index(tmp_path: Path) -> Non
     s = Session.open(path)  # loads and validates
     assert len(s.entries) > 0
     assert sorted(p.name for p in path.iterdir()) == ["bags", INDEX_NAME]  # no temp file left
+
+
+def test_put_records_a_complete_entry(tmp_path: Path, experts: Path) -> None:
+    s = make(tmp_path / "run", experts)
+    entry = EpisodeEntry(
+        episode_id=4,
+        task="push_left_red",
+        instruction="push",
+        bag=str(s.bag_path(4)),  # absolute: stored relative
+        status="failure",
+        reason="too\n short",
+        duration_s=np.float64(3.0),  # type: ignore[arg-type]
+        realtime={"sim_wall": np.float32(0.5)},
+    )
+    stored = s.put(entry)
+    assert stored.bag == "bags/episode_000004" and stored.reason == "too short"
+    again = Session.open(s.path).entry(4)
+    assert again == stored and dict(again.realtime or {}) == {"sim_wall": 0.5}
+    outside = EpisodeEntry(
+        episode_id=5, task="t", instruction="i", bag=str(tmp_path / "x"), status="success"
+    )
+    with pytest.raises(SessionError, match="outside the session folder"):
+        s.put(outside)
+    assert list(Session.open(s.path).entries) == [4]

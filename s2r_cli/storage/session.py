@@ -250,6 +250,64 @@ class Session:
             return counts
 
     # -- updates -------------------------------------------------------------------------------
+    def put(self, entry: EpisodeEntry) -> EpisodeEntry:
+        """Validate and record one complete episode entry (replacing an earlier entry, e.g. an
+        aborted one) and rewrite the index atomically; returns the entry as stored.
+
+        ``entry.bag`` may be absolute (inside the session) or relative to it; the stored entry
+        has it relative, ``reason`` on one line and numpy values in ``calibration``/``realtime``
+        converted to plain JSON."""
+        episode_id = entry.episode_id
+        where = f"{self.index_path}: episode {episode_id}"
+        if entry.status not in STATUSES:
+            raise SessionError(f"{where}: status {entry.status!r}, expected {choices(STATUSES)}")
+        if (
+            isinstance(episode_id, bool)
+            or not isinstance(episode_id, int | np.integer)
+            or episode_id < 0
+        ):
+            raise SessionError(f"{where}: episode_id must be an int >= 0")
+        bag = entry.bag
+        bag_rel: str | None
+        if bag is None:
+            bag_rel = None
+        elif Path(bag).is_absolute():
+            bag_rel = self.relpath(Path(bag))
+        else:
+            bag_rel = Path(bag).as_posix()
+        floats = {
+            "t_start_unix": entry.t_start_unix,
+            "duration_s": entry.duration_s,
+            "motion_s": entry.motion_s,
+            "placement_error_m": entry.placement_error_m,
+        }
+        for name, value in floats.items():
+            if value is not None and not math.isfinite(float(value)):
+                raise SessionError(f"{where}: {name} must be finite, got {value}")
+        calibration, realtime = entry.calibration, entry.realtime
+        stored = EpisodeEntry(
+            episode_id=int(episode_id),
+            task=str(entry.task),
+            instruction=str(entry.instruction),
+            bag=bag_rel,
+            status=entry.status,
+            reason=" ".join(str(entry.reason).split()),  # one line
+            t_start_unix=_float(entry.t_start_unix),
+            duration_s=_float(entry.duration_s),
+            motion_s=_float(entry.motion_s),
+            calibration=None
+            if calibration is None
+            else MappingProxyType(_jsonable(dict(calibration), f"{where}: calibration")),
+            placement_error_m=_float(entry.placement_error_m),
+            realtime=None
+            if realtime is None
+            else MappingProxyType(_jsonable(dict(realtime), f"{where}: realtime")),
+        )
+        with self._lock:
+            self._entries[stored.episode_id] = stored
+            self._write_locked()
+        return stored
+
     def mark(
         self,
         episode_id: int,
@@ -266,56 +324,23 @@ class Session:
         placement_error_m: float | None = None,
         realtime: Mapping[str, Any] | None = None,
     ) -> EpisodeEntry:
-        """Record the outcome of one episode (replacing an earlier entry, e.g. an aborted one)
-        and rewrite the index atomically. ``bag`` may be absolute (inside the session) or
-        relative to it."""
-        where = f"{self.index_path}: episode {episode_id}"
-        if status not in STATUSES:
-            raise SessionError(f"{where}: status {status!r}, expected {choices(STATUSES)}")
-        if (
-            isinstance(episode_id, bool)
-            or not isinstance(episode_id, int | np.integer)
-            or episode_id < 0
-        ):
-            raise SessionError(f"{where}: episode_id must be an int >= 0")
-        bag_rel: str | None
-        if bag is None:
-            bag_rel = None
-        elif Path(bag).is_absolute():
-            bag_rel = self.relpath(Path(bag))
-        else:
-            bag_rel = Path(bag).as_posix()
-        floats = {
-            "t_start_unix": t_start_unix,
-            "duration_s": duration_s,
-            "motion_s": motion_s,
-            "placement_error_m": placement_error_m,
-        }
-        for name, value in floats.items():
-            if value is not None and not math.isfinite(float(value)):
-                raise SessionError(f"{where}: {name} must be finite, got {value}")
-        entry = EpisodeEntry(
-            episode_id=int(episode_id),
-            task=str(task),
-            instruction=str(instruction),
-            bag=bag_rel,
-            status=status,
-            reason=" ".join(str(reason).split()),  # one line
-            t_start_unix=None if t_start_unix is None else float(t_start_unix),
-            duration_s=None if duration_s is None else float(duration_s),
-            motion_s=None if motion_s is None else float(motion_s),
-            calibration=None
-            if calibration is None
-            else MappingProxyType(_jsonable(dict(calibration), f"{where}: calibration")),
-            placement_error_m=None if placement_error_m is None else float(placement_error_m),
-            realtime=None
-            if realtime is None
-            else MappingProxyType(_jsonable(dict(realtime), f"{where}: realtime")),
+        """Record the outcome of one episode: :meth:`put` of the entry these fields make."""
+        return self.put(
+            EpisodeEntry(
+                episode_id=episode_id,
+                task=task,
+                instruction=instruction,
+                bag=None if bag is None else str(bag),
+                status=status,
+                reason=reason,
+                t_start_unix=t_start_unix,
+                duration_s=duration_s,
+                motion_s=motion_s,
+                calibration=calibration,
+                placement_error_m=placement_error_m,
+                realtime=realtime,
+            )
         )
-        with self._lock:
-            self._entries[entry.episode_id] = entry
-            self._write_locked()
-        return entry
 
     def _write(self) -> None:
         with self._lock:

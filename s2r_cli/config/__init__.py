@@ -1,0 +1,52 @@
+"""Typed configuration of a run: the section models, their checks, and loading from YAML files
+and ``--set`` overrides.
+
+- :mod:`~s2r_cli.config.sections`: the pydantic models, one per section, and :class:`Config`;
+- :mod:`~s2r_cli.config.checks`: the combinations that cannot work, one line per problem;
+- :mod:`~s2r_cli.config.loading`: ``configs/*.yaml``, ``--config FILE``, ``--set key=value``.
+"""
+
+from s2r_cli.config.checks import EXPERT_SEGMENTS, TASK_COLORS
+from s2r_cli.config.loading import REPO_CONFIG_DIR, config_from_dict, load_config
+from s2r_cli.config.sections import (
+    SECTIONS,
+    CameraConfig,
+    Config,
+    CubeConfig,
+    ExecutorConfig,
+    ExpertConfig,
+    ExportConfig,
+    LabConfig,
+    MetricsConfig,
+    RecordingConfig,
+    RobotConfig,
+    SafetyConfig,
+    SceneConfig,
+    SimConfig,
+    TasksConfig,
+    Vec3,
+)
+
+__all__ = [
+    "EXPERT_SEGMENTS",
+    "REPO_CONFIG_DIR",
+    "SECTIONS",
+    "TASK_COLORS",
+    "CameraConfig",
+    "Config",
+    "CubeConfig",
+    "ExecutorConfig",
+    "ExpertConfig",
+    "ExportConfig",
+    "LabConfig",
+    "MetricsConfig",
+    "RecordingConfig",
+    "RobotConfig",
+    "SafetyConfig",
+    "SceneConfig",
+    "SimConfig",
+    "TasksConfig",
+    "Vec3",
+    "config_from_dict",
+    "load_config",
+]

@@ -20,13 +20,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from s2r_cli.backends.franky.driver import (
-    GRIPPER_PORT,
-    ROBOT_PORT,
-    FrankyDriver,
-    FrankyDriverConfig,
-    probe_libfranka,
-)
+from s2r_cli.backends.franky.config import FrankyDriverConfig
+from s2r_cli.backends.franky.connect import GRIPPER_PORT, ROBOT_PORT, probe_libfranka
+from s2r_cli.backends.franky.driver import FrankyDriver
 from s2r_cli.cli.app import app
 from s2r_cli.errors import BackendError
 

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 
 from s2r_cli.backends.base import RobotState
-from s2r_cli.backends.franky.driver import FrankyDriver, FrankyDriverConfig
+from s2r_cli.backends.franky.config import FrankyDriverConfig
+from s2r_cli.backends.franky.driver import FrankyDriver
 from s2r_cli.backends.franky.fr3 import FR3Backend, HumanOperator, OpenCVCamera, fit_frame
 from s2r_cli.backends.lab.backend import LabBackend, draw_placement_error
 from s2r_cli.backends.lab.render import LabRenderOptions, render_xml

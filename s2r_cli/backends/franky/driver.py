@@ -23,24 +23,23 @@ address, ``fr3`` at the robot's IP. Decisions:
   gripper in pauses).
 * **Failing fast.** libfranka waits for the Connect reply without a timeout (a silent host
   blocked ``franky.Robot`` for minutes), so :func:`probe_libfranka` does libfranka's handshake
-  itself first, with ``connect_timeout_s`` per step: a wrong, dead or non-Franka address fails
-  within seconds, with host, port and what to check in one line.
+  itself first (``franky.connect``), with ``connect_timeout_s`` per step: a wrong, dead or
+  non-Franka address fails within seconds, with host, port and what to check in one line.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
-import socket
-import struct
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
 from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
+from s2r_cli.backends.franky.config import FrankyDriverConfig, FrankyLimits
+from s2r_cli.backends.franky.connect import open_robot
 from s2r_cli.backends.franky.waypoint_timing import (
     WaypointProgress,
     align_feature,
@@ -49,169 +48,13 @@ from s2r_cli.backends.franky.waypoint_timing import (
     joint_velocities,
 )
 from s2r_cli.backends.realtime import RealtimeViolation
-from s2r_cli.config import Config
 from s2r_cli.errors import BackendError
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.geometry.pose import check_pose, quat_angle, quat_rotate
 
-#: libfranka's TCP command ports (robot, gripper).
-ROBOT_PORT = 1337
-GRIPPER_PORT = 1338
-
 
 class MotionAborted(BackendError):
     """A motion was stopped before it finished (``stop()``, Ctrl-C) or failed on the robot."""
-
-
-@dataclass(frozen=True)
-class FrankyDriverConfig:
-    """Everything the driver needs; :meth:`from_config` takes it from the run's :class:`Config`."""
-
-    host: str
-    dynamics_factor: float = 0.3
-    tcp_offset_m: float = 0.1034
-    tcp_yaw_rad: float = -math.pi / 4
-    gripper_open_width_m: float = 0.08
-    gripper_closed_width_m: float = 0.0
-    gripper_speed_m_s: float = 0.1
-    gripper_force_n: float = 20.0
-    grasp_epsilon_inner_m: float = 0.005
-    state_rate_hz: float = 200.0
-    #: per step of the connect probe (TCP connect, then libfranka's Connect reply)
-    connect_timeout_s: float = 3.0
-    enforce_realtime: bool = False
-    recover_on_connect: bool = True
-    #: Fly through waypoints with the velocities of a time law along the path (see
-    #: ``waypoint_timing``): cruise at ``blend_speed_fraction`` and accelerate/brake within
-    #: ``blend_accel_fraction`` of franky's limits times the dynamics factor. ``False``: franky's
-    #: zero-velocity waypoints (the arm slows towards every waypoint).
-    blend: bool = True
-    blend_speed_fraction: float = 0.5
-    blend_accel_fraction: float = 0.5
-
-    @classmethod
-    def from_config(cls, cfg: Config, host: str, **overrides: object) -> FrankyDriverConfig:
-        values: dict[str, object] = {
-            "host": host,
-            "dynamics_factor": cfg.executor.dynamics_factor,
-            "tcp_offset_m": cfg.robot.tcp_offset_m,
-            "tcp_yaw_rad": cfg.robot.tcp_yaw_rad,
-            "gripper_open_width_m": cfg.robot.gripper_open_width_m,
-            "gripper_closed_width_m": cfg.robot.gripper_closed_width_m,
-            "gripper_speed_m_s": cfg.robot.gripper_speed_m_s,
-            "gripper_force_n": cfg.robot.gripper_force_n,
-            # sample 25 % above the recording rate (margin for scheduling jitter), never below
-            # 100 Hz; every sample costs CPU that the lab's 1 kHz simulation loop also needs
-            "state_rate_hz": max(1.25 * cfg.recording.state_rate_hz, 100.0),
-        }
-        values.update(overrides)
-        return cls(**values)  # type: ignore[arg-type]
-
-
-@dataclass(frozen=True)
-class FrankyLimits:
-    """franky's velocity/acceleration limits (joint rad/s, rad/s^2; translation m/s, m/s^2;
-    rotation rad/s, rad/s^2), read from the robot at connect."""
-
-    joint_v: F64
-    joint_a: F64
-    lin_v: float
-    lin_a: float
-    rot_v: float
-    rot_a: float
-
-
-#: What to check when the robot's FCI does not answer (appended to every connect error).
-FCI_CHECKS = (
-    "check that the FCI is enabled in Desk, the PC's cable is in the control box's LAN port "
-    "(not the arm base's) and the PC is on the robot's subnet"
-)
-
-#: libfranka's first message per port: the Connect command (id 0) with the research-interface
-#: version, ``(header struct, version)``; the bytes franky 2.0 (libfranka 0.21) sends, captured
-#: from ``franky.Robot``/``franky.Gripper``. A server of another version still answers (status
-#: ``kIncompatibleLibraryVersion``), which proves a libfranka server as well; franky then
-#: reports the version clash itself.
-_CONNECT: dict[int, tuple[str, int]] = {ROBOT_PORT: ("<III", 10), GRIPPER_PORT: ("<HII", 3)}
-
-
-def probe_libfranka(host: str, port: int, timeout_s: float, what: str = "robot") -> None:
-    """Raise :class:`BackendError` naming ``host:port`` unless a libfranka server answers there.
-
-    franky's own connect has no timeout for the reply (a host that accepts TCP and stays silent
-    blocks it for minutes), so this sends libfranka's Connect command itself: TCP connect within
-    ``timeout_s``, the reply's header within another ``timeout_s``, then a clean hang-up (FIN,
-    and up to 1 s for the server to close its side, so the server has dropped this session
-    before franky connects: franky-sim serves one client at a time). The request is the one
-    libfranka sends; its UDP port (where a server streams state once connected) is a socket
-    bound for the probe and closed with it. Measured against franky-sim: 2-7 ms.
-    """
-    where = f"{what} at {host}:{port}"
-    hdr_fmt, version = _CONNECT.get(port, _CONNECT[ROBOT_PORT])
-    hdr_size = struct.calcsize(hdr_fmt)
-    try:
-        sock = socket.create_connection((host, port), timeout=timeout_s)
-    except ConnectionRefusedError:
-        raise BackendError(
-            f"{where}: connection refused (nothing listens there); {FCI_CHECKS}"
-        ) from None
-    except TimeoutError:
-        raise BackendError(
-            f"{where}: no answer within {timeout_s:g} s (no host at that address?); {FCI_CHECKS}"
-        ) from None
-    except socket.gaierror as exc:
-        raise BackendError(
-            f"{what} at {host}: cannot resolve the name ({exc.strerror}); give the robot's IP "
-            "address, e.g. 172.16.0.2"
-        ) from None
-    except OSError as exc:
-        raise BackendError(
-            f"{where}: cannot connect: {exc.strerror or exc}; {FCI_CHECKS}"
-        ) from None
-    with sock, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as udp:
-        try:
-            udp.bind(("0.0.0.0", 0))
-            request = struct.pack(hdr_fmt, 0, 0, hdr_size + 4) + struct.pack(
-                "<HH", version, udp.getsockname()[1]
-            )
-            sock.settimeout(timeout_s)
-            sock.sendall(request)
-            reply = b""
-            deadline = time.monotonic() + timeout_s
-            while len(reply) < hdr_size:
-                sock.settimeout(max(deadline - time.monotonic(), 1e-3))
-                chunk = sock.recv(hdr_size - len(reply))
-                if not chunk:
-                    raise ConnectionResetError
-                reply += chunk
-        except (ConnectionResetError, BrokenPipeError):
-            raise BackendError(
-                f"{where}: accepted TCP but closed it without a libfranka reply "
-                f"(not a Franka robot?); {FCI_CHECKS}"
-            ) from None
-        except TimeoutError:
-            raise BackendError(
-                f"{where}: accepted TCP but sent no libfranka reply within {timeout_s:g} s "
-                f"(not a Franka robot?); {FCI_CHECKS}"
-            ) from None
-        except OSError as exc:
-            raise BackendError(
-                f"{where}: connection lost before a libfranka reply: {exc.strerror or exc}; "
-                f"{FCI_CHECKS}"
-            ) from None
-        command, command_id, size = struct.unpack(hdr_fmt, reply)
-        if (command, command_id) != (0, 0) or not hdr_size < size <= 4096:
-            raise BackendError(
-                f"{where}: answered, but not in libfranka's protocol (reply header "
-                f"{reply.hex()}); is this the robot's FCI address?"
-            )
-        with contextlib.suppress(OSError):  # hang up; wait for the server to drop the session
-            sock.shutdown(socket.SHUT_WR)
-            deadline = time.monotonic() + min(timeout_s, 1.0)
-            while time.monotonic() < deadline:
-                sock.settimeout(max(deadline - time.monotonic(), 1e-3))
-                if not sock.recv(4096):
-                    break
 
 
 class FrankyDriver:
@@ -246,25 +89,7 @@ class FrankyDriver:
         self._franky = franky
         #: every franky error derives from one of these (GripperException stands apart)
         self._errors: tuple[type[BaseException], ...] = (franky.Exception, franky.GripperException)
-        probe_libfranka(self.host, ROBOT_PORT, config.connect_timeout_s)
-        rt = (
-            franky.RealtimeConfig.Enforce
-            if config.enforce_realtime
-            else franky.RealtimeConfig.Ignore
-        )
-        try:
-            self._robot = franky.Robot(self.host, realtime_config=rt)
-        except self._errors as exc:
-            raise BackendError(
-                f"robot at {self.host}:{ROBOT_PORT}: {type(exc).__name__}: {exc}"
-            ) from None
-        probe_libfranka(self.host, GRIPPER_PORT, config.connect_timeout_s, what="gripper")
-        try:
-            self._gripper = franky.Gripper(self.host)
-        except self._errors as exc:
-            raise BackendError(
-                f"gripper at {self.host}:{GRIPPER_PORT}: {type(exc).__name__}: {exc}"
-            ) from None
+        self._robot, self._gripper = open_robot(franky, config, self._errors)
         try:
             if config.recover_on_connect and self._robot.has_errors:
                 self._robot.recover_from_errors()
@@ -272,16 +97,8 @@ class FrankyDriver:
                 config.dynamics_factor
             )
             self._dynamics_factor = float(config.dynamics_factor)
-            r = self._robot
             #: franky's own limits (what its planner scales by the dynamics factor)
-            self.limits = FrankyLimits(
-                joint_v=np.asarray(r.joint_velocity_limit.get(), dtype=np.float64),
-                joint_a=np.asarray(r.joint_acceleration_limit.get(), dtype=np.float64),
-                lin_v=float(r.translation_velocity_limit.get()),
-                lin_a=float(r.translation_acceleration_limit.get()),
-                rot_v=float(r.rotation_velocity_limit.get()),
-                rot_a=float(r.rotation_acceleration_limit.get()),
-            )
+            self.limits = FrankyLimits.from_robot(self._robot)
             s = self._robot.state
             F_T_tcp = franky.Affine(
                 [0.0, 0.0, config.tcp_offset_m],

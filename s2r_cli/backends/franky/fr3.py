@@ -19,7 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.backends.base import F64
-from s2r_cli.backends.franky.driver import FrankyDriver, FrankyDriverConfig
+from s2r_cli.backends.franky.config import FrankyDriverConfig
+from s2r_cli.backends.franky.driver import FrankyDriver
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError, InputError
 from s2r_cli.tasks import task_by_name

@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 
 from s2r_cli.backends.base import F64
-from s2r_cli.backends.franky.driver import FrankyDriver, FrankyDriverConfig
+from s2r_cli.backends.franky.config import FrankyDriverConfig
+from s2r_cli.backends.franky.driver import FrankyDriver
 from s2r_cli.backends.lab.render import LabCamera, LabRenderer, LabRenderOptions
 from s2r_cli.backends.lab.scene import LabSceneExtras
 from s2r_cli.backends.lab.server import (

@@ -19,6 +19,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _sim_bare import CommandLog, replay_bare, step_bare
+
 from s2r_cli import __version__
 from s2r_cli.config import Config
 from s2r_cli.experts.episodes import episode_filename, save_episode
@@ -37,15 +39,18 @@ def main() -> None:
     gen.generate(specs[0], 0)  # warm-up (first IK/numpy calls)
     backend = gen.backend
     original_reset = backend.reset
-    segments: list[tuple[tuple, list]] = []
+    segments: list[tuple[tuple, CommandLog]] = []
+
+    def end_segment() -> None:
+        if segments:
+            segments[-1][1].__exit__(None, None, None)
 
     def logging_reset(*args, **kwargs) -> None:  # type: ignore[no-untyped-def]
+        end_segment()  # a reset rewinds the clock: each episode is logged on its own
         original_reset(*args, **kwargs)
-        backend.driver.command_log = []
-        segments.append(((args, kwargs), backend.driver.command_log))
+        segments.append(((args, kwargs), CommandLog(backend).__enter__()))
 
     backend.reset = logging_reset  # type: ignore[method-assign]
-    steps0 = gen.backend.total_steps
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         kept = 0
@@ -55,16 +60,17 @@ def main() -> None:
                 save_episode(Path(tmp) / episode_filename(spec.episode_id), ep, __version__)
                 kept += 1
         gen_s = time.perf_counter() - t0
-    steps = gen.backend.total_steps - steps0
-    backend.driver.command_log = None
+    end_segment()
+    backend.reset = original_reset  # type: ignore[method-assign]
+    steps = sum(log.steps for _, log in segments)
     replay_s = 0.0
     for (args, kwargs), log in segments:
         original_reset(*args, **kwargs)
         t0 = time.perf_counter()
-        backend.replay_bare(log)
+        replay_bare(backend, log.commands)
         replay_s += time.perf_counter() - t0
     t0 = time.perf_counter()
-    gen.backend.step_bare(steps)
+    step_bare(backend, steps)
     bare_s = time.perf_counter() - t0
     gen.close()
     n = len(specs)

@@ -3,8 +3,8 @@
 One scripted push (reach behind the red cube, lower, close, sweep 10 cm, lift) is planned once
 with Pinocchio IK, so IK is not timed. Each round then times, on one ``SimBackend``:
 
-- ``bare``: ``SimBackend.step_bare(N)`` — plain ``stepSimulation`` calls, the issue's baseline;
-- ``motion-bare``: ``SimBackend.replay_bare`` of the driver's ``command_log`` — the same motor
+- ``bare``: ``_sim_bare.step_bare(N)`` — plain ``stepSimulation`` calls, the issue's baseline;
+- ``motion-bare``: ``_sim_bare.replay_bare`` of the driver's logged commands — the same motor
   commands with the same step counts, no sampling: the physics of the motion without the
   driver's Python (a robot holding still is cheaper to simulate than one pushing a cube);
 - ``driver``: ``move_joints`` / ``set_gripper`` without a listener;
@@ -24,9 +24,10 @@ import statistics
 import time
 
 import numpy as np
+from _sim_bare import CommandLog, SimCommand, replay_bare, step_bare
 
 from s2r_cli.backends.base import RobotState
-from s2r_cli.backends.sim.backend import SimBackend, SimCommand
+from s2r_cli.backends.sim.backend import SimBackend
 from s2r_cli.geometry.kinematics import READY_Q_RAD, FR3Kinematics
 from s2r_cli.geometry.pose import interpolate_path
 
@@ -76,9 +77,7 @@ def main() -> None:
     steps = plan(kin)
     with SimBackend() as sim:
 
-        def driver_once(listener: Keep | None, log: list[SimCommand] | None = None) -> int:
-            sim.reset(READY_Q_RAD, CUBES)
-            sim.driver.command_log = log
+        def motions(listener: Keep | None) -> int:
             n = 0
             for item in steps:
                 if item is True:
@@ -86,11 +85,16 @@ def main() -> None:
                 else:
                     sim.driver.move_joints(np.asarray(item), listener)
                 n += sim.driver.last_motion.steps  # type: ignore[union-attr]
-            sim.driver.command_log = None
             return n
 
-        log: list[SimCommand] = []
-        n_steps = driver_once(None, log)
+        def driver_once(listener: Keep | None) -> int:
+            sim.reset(READY_Q_RAD, CUBES)
+            return motions(listener)
+
+        sim.reset(READY_Q_RAD, CUBES)
+        with CommandLog(sim) as recorder:
+            n_steps = motions(None)
+        log: list[SimCommand] = recorder.commands
         t: dict[str, list[float]] = {
             k: [] for k in ("bare", "motion-bare", "driver", "driver+rec", "reset")
         }
@@ -98,12 +102,12 @@ def main() -> None:
         for _ in range(args.rounds):
             sim.reset(READY_Q_RAD, CUBES)
             t0 = time.perf_counter()
-            sim.step_bare(n_steps)
+            step_bare(sim, n_steps)
             t["bare"].append((time.perf_counter() - t0) / n_steps)
 
             sim.reset(READY_Q_RAD, CUBES)
             t0 = time.perf_counter()
-            sim.replay_bare(log)
+            replay_bare(sim, log)
             t["motion-bare"].append((time.perf_counter() - t0) / n_steps)
 
             t0 = time.perf_counter()

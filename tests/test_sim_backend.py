@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
+import sys
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
 from s2r_cli.backends.base import F64, RobotState
-from s2r_cli.backends.sim.backend import SimBackend, SimCommand, check_joint_path
+from s2r_cli.backends.sim.backend import SimBackend
+from s2r_cli.backends.sim.driver import check_joint_path
 from s2r_cli.backends.sim.scene import SimSceneParams
 from s2r_cli.errors import BackendError, ConfigError, SafetyError, UnreachableError
 from s2r_cli.geometry.kinematics import (
@@ -405,17 +409,22 @@ def test_camera_resolution_is_configurable() -> None:
 # --- contact and determinism ---------------------------------------------------------------------
 
 
+def push_motions(sim: SimBackend, kin: FR3Kinematics, y_cube: float, rec: Recorder) -> None:
+    """The motions of :func:`push_episode`, from wherever the arm is."""
+    go_to(sim, kin, [0.5, y_cube - 0.08, 0.15], rec)
+    go_to(sim, kin, [0.5, y_cube - 0.08, 0.03], rec)
+    sim.driver.set_gripper(True, rec)
+    go_to(sim, kin, [0.5, y_cube + 0.02, 0.03], rec)
+    go_to(sim, kin, [0.5, y_cube + 0.02, 0.15], rec)
+
+
 def push_episode(
     sim: SimBackend, kin: FR3Kinematics, y_cube: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Reach behind the red cube, lower, close the gripper, sweep 10 cm in +y, lift."""
     sim.reset(READY_Q_RAD, {"red": cube(0.5, y_cube), "blue": cube(0.45, -0.25)})
     rec = Recorder()
-    go_to(sim, kin, [0.5, y_cube - 0.08, 0.15], rec)
-    go_to(sim, kin, [0.5, y_cube - 0.08, 0.03], rec)
-    sim.driver.set_gripper(True, rec)
-    go_to(sim, kin, [0.5, y_cube + 0.02, 0.03], rec)
-    go_to(sim, kin, [0.5, y_cube + 0.02, 0.15], rec)
+    push_motions(sim, kin, y_cube, rec)
     poses = sim.world.object_poses()
     return rec.matrix(), np.concatenate([poses["red"], poses["blue"]])
 
@@ -444,18 +453,35 @@ def test_same_inputs_give_identical_traces_whatever_ran_before(kin: FR3Kinematic
     np.testing.assert_array_equal(cubes_a, cubes_c)
 
 
+def _sim_bare() -> Any:
+    """``bench/_sim_bare.py`` (the benchmarks' bare-PyBullet baselines; bench is no package)."""
+    if "_sim_bare" in sys.modules:
+        return sys.modules["_sim_bare"]
+    path = Path(__file__).resolve().parents[1] / "bench" / "_sim_bare.py"
+    spec = importlib.util.spec_from_file_location("_sim_bare", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["_sim_bare"] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_replay_bare_reproduces_the_logged_motion_bit_for_bit(
     sim: SimBackend, kin: FR3Kinematics
 ) -> None:
-    log: list[SimCommand] = []
-    sim.driver.command_log = log
-    try:
-        trace, cubes = push_episode(sim, kin, 0.0)  # sampled by a listener every tick
-    finally:
-        sim.driver.command_log = None
+    bare = _sim_bare()
+    start = {"red": cube(0.5, 0.0), "blue": cube(0.45, -0.25)}
+    sim.reset(READY_Q_RAD, start)
+    rec = Recorder()
+    with bare.CommandLog(sim) as recorder:
+        push_motions(sim, kin, 0.0, rec)  # sampled by a listener every tick
+    trace = rec.matrix()
+    poses = sim.world.object_poses()
+    cubes = np.concatenate([poses["red"], poses["blue"]])
+    log = recorder.commands
     assert sum(c.steps for c in log) == round(trace[-1, 0] / sim.params.time_step_s)
-    sim.reset(READY_Q_RAD, {"red": cube(0.5, 0.0), "blue": cube(0.45, -0.25)})
-    n = sim.replay_bare(log)  # no sampling at all
+    sim.reset(READY_Q_RAD, start)
+    n = bare.replay_bare(sim, log)  # no sampling at all
     assert n * sim.params.time_step_s == pytest.approx(trace[-1, 0])
     end = sim.driver.state()
     np.testing.assert_array_equal(

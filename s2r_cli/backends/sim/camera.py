@@ -1,0 +1,58 @@
+"""The ``sim`` backend's fixed camera, rendered with PyBullet's TinyRenderer on demand."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from s2r_cli.backends.base import F64
+from s2r_cli.backends.sim.client import SimClient
+from s2r_cli.backends.sim.quiet_pybullet import p
+from s2r_cli.backends.sim.scene import camera_matrices
+
+
+class SimCamera:
+    """:class:`~s2r_cli.backends.base.Camera`: the fixed camera, rendered with TinyRenderer."""
+
+    def __init__(self, sim: SimClient, name: str = "front") -> None:
+        self._sim = sim
+        self.name = name
+        self.width = sim.params.camera_width
+        self.height = sim.params.camera_height
+        self._view, self._proj = camera_matrices(sim.params)
+        V = np.array(self._view).reshape(4, 4).T  # PyBullet matrices are column-major
+        P = np.array(self._proj).reshape(4, 4).T
+        self._PV = P @ V
+
+    def frame(self) -> NDArray[np.uint8]:
+        self._sim.require()
+        _, _, rgba, _, _ = p.getCameraImage(
+            self.width,
+            self.height,
+            self._view,
+            self._proj,
+            renderer=p.ER_TINY_RENDERER,
+            flags=p.ER_NO_SEGMENTATION_MASK,
+            physicsClientId=self._sim.cid,
+        )
+        img = np.asarray(rgba, dtype=np.uint8).reshape(self.height, self.width, 4)
+        return np.ascontiguousarray(img[:, :, :3])
+
+    def capture(self) -> Callable[[], NDArray[np.uint8]]:
+        """Simulated time stands still while PyBullet renders: render now."""
+        img = self.frame()
+        return lambda: img
+
+    def project(self, points_base_m: F64) -> F64:
+        """Pixel coordinates ``(N, 2)`` (column u, row v) of base-frame points ``(N, 3)``."""
+        pts = np.atleast_2d(np.asarray(points_base_m, dtype=np.float64))
+        clip = np.c_[pts, np.ones(len(pts))] @ self._PV.T
+        ndc = clip[:, :2] / clip[:, 3:4]
+        u = (ndc[:, 0] + 1.0) * 0.5 * self.width
+        v = (1.0 - ndc[:, 1]) * 0.5 * self.height
+        return np.c_[u, v]
+
+    def close(self) -> None:
+        """The camera shares the backend's client; :meth:`SimBackend.close` releases it."""

@@ -3,8 +3,12 @@ and exit code 1 here, in :class:`S2RGroup`, and nowhere else."""
 
 from __future__ import annotations
 
+import inspect
 import signal
+from collections.abc import Callable
+from typing import Any
 
+import click
 import typer
 from typer.core import TyperGroup
 
@@ -12,9 +16,58 @@ from s2r_cli import __version__
 from s2r_cli.cli.common import err_console
 from s2r_cli.errors import S2RError
 
+#: The longest example line of a help text, indent included: at 80 columns, rich's panel
+#: padding leaves 78, and a wrapped command line would not be one to copy.
+EXAMPLE_WIDTH = 76
+
+
+def help_text(docstring: str | None) -> str:
+    """A command's ``--help`` text from its docstring, for typer's rich mode (which keeps every
+    line break within a paragraph and re-wraps each line to the terminal on its own).
+
+    Prose lines are joined into one line per paragraph (rich wraps it to any width); indented
+    lines (the ``Examples``) stay verbatim, one per line, and an example longer than
+    :data:`EXAMPLE_WIDTH` is continued with `` \\`` before an option, a trailing ``# comment``
+    moved to the line above it."""
+    out: list[str] = []
+    for paragraph in inspect.cleandoc(docstring or "").split("\n\n"):
+        lines: list[str] = []
+        for line in paragraph.splitlines():
+            if line[:1].isspace():
+                lines.extend(_example_lines(line))
+            elif lines and not lines[-1][:1].isspace():
+                lines[-1] = f"{lines[-1]} {line.strip()}"
+            else:
+                lines.append(line.strip())
+        out.append("\n".join(lines))
+    return "\n\n".join(out)
+
+
+def _example_lines(line: str) -> list[str]:
+    """One example command as lines of at most :data:`EXAMPLE_WIDTH` (where its words allow)."""
+    indent = line[: len(line) - len(line.lstrip())]
+    command, hash_, comment = line.strip().partition("  #")
+    if len(line.rstrip()) <= EXAMPLE_WIDTH:
+        return [line.rstrip()]
+    head = [f"{indent}# {comment.strip()}"] if hash_ else []
+    groups: list[str] = []  # an option with its values, or a leading word
+    for word in command.split():
+        if groups and not word.startswith("-"):
+            groups[-1] += f" {word}"
+        else:
+            groups.append(word)
+    lines = [indent + groups[0]]
+    for group in groups[1:]:
+        if len(lines[-1]) + 1 + len(group) + 2 <= EXAMPLE_WIDTH:
+            lines[-1] += f" {group}"
+        else:
+            lines[-1] += " \\"
+            lines.append(f"{indent}    {group}")
+    return head + lines
+
 
 class S2RGroup(TyperGroup):
-    def invoke(self, ctx):  # type: ignore[no-untyped-def]
+    def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except S2RError as exc:
@@ -67,13 +120,17 @@ def _register() -> None:
         serve,
     )
 
-    app.command("generate-experts")(generate.generate_experts)
-    app.command("calibrate")(calibrate.calibrate)
-    app.command("replay")(replay.replay)
-    app.command("evaluate")(evaluate.evaluate)
-    app.command("serve-policy")(serve.serve_policy)
-    app.command("export-lerobot")(export.export_lerobot)
-    app.command("gap-report")(gap_report.gap_report)
+    commands: dict[str, Callable[..., None]] = {
+        "generate-experts": generate.generate_experts,
+        "calibrate": calibrate.calibrate,
+        "replay": replay.replay,
+        "evaluate": evaluate.evaluate,
+        "serve-policy": serve.serve_policy,
+        "export-lerobot": export.export_lerobot,
+        "gap-report": gap_report.gap_report,
+    }
+    for name, command in commands.items():
+        app.command(name, help=help_text(command.__doc__))(command)
 
 
 _register()

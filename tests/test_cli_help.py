@@ -1,0 +1,135 @@
+"""``--help`` at 80 columns: prose re-wrapped as paragraphs, examples one command per line."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+from typer.main import get_command
+from typer.testing import CliRunner
+
+from s2r_cli.cli.app import EXAMPLE_WIDTH, app, help_text
+
+WIDTH = 80
+COMMANDS = tuple(get_command(app).commands)  # type: ignore[attr-defined]
+#: A prose line that wraps onto the next must have been filled: rich wraps greedily, so only a
+#: hard line break in the source leaves a short line inside a paragraph.
+MIN_FILLED = 55
+
+
+def _help(*args: str, width: int = WIDTH) -> str:
+    env = {"COLUMNS": str(width), "TERM": "dumb", "NO_COLOR": "1"}
+    res = CliRunner().invoke(app, [*args, "--help"], env=env, terminal_width=width)
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def _description(output: str) -> list[str]:
+    """The lines between ``Usage:`` and the first panel (the command's own help text)."""
+    lines = output.splitlines()
+    start = next(i for i, line in enumerate(lines) if line.strip().startswith("Usage:")) + 1
+    end = next((i for i, line in enumerate(lines) if line.lstrip().startswith("╭")), len(lines))
+    return [line.rstrip() for line in lines[start:end]]
+
+
+def _words(text: str) -> list[str]:
+    return [w for w in text.split() if w != "\\"]
+
+
+def test_all_commands_are_checked() -> None:
+    assert set(COMMANDS) == {
+        "generate-experts",
+        "calibrate",
+        "replay",
+        "evaluate",
+        "serve-policy",
+        "export-lerobot",
+        "gap-report",
+    }
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_at_80_columns_keeps_paragraphs_and_examples_whole(command: str) -> None:
+    output = _help(command)
+    assert max(len(line) for line in output.splitlines()) <= WIDTH
+    lines = _description(output)
+    in_examples = False
+    for line, after in zip(lines, [*lines[1:], ""], strict=True):
+        if re.fullmatch(r" Examples?:", line):
+            in_examples = True
+            continue
+        if not line:
+            continue
+        if in_examples:
+            # every example line is indented (rich wraps a too-long one back to the margin) and
+            # fits within the example width
+            assert line.startswith("   "), f"{command}: an example wrapped: {line!r}"
+            assert len(line) - 1 <= EXAMPLE_WIDTH, f"{command}: {line!r}"
+            continues = line.endswith(" \\")
+            assert not continues or after.startswith("     "), f"{command}: {line!r}"
+        elif after and not after.startswith("   "):
+            assert len(line) >= MIN_FILLED, (
+                f"{command}: paragraph broken mid-sentence after {line!r} (next: {after!r})"
+            )
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_shows_every_word_of_the_docstring_in_order(command: str) -> None:
+    callback = get_command(app).commands[command].callback  # type: ignore[attr-defined]
+    doc_words = _words(callback.__doc__)
+    shown = _words(" ".join(_description(_help(command))))
+    # rich shows the help text's words in order, none lost or split
+    assert shown == _words(help_text(callback.__doc__))
+    # and the help text has the docstring's words (a long example's trailing comment moves
+    # above its command, so compare as multisets)
+    assert sorted(shown) == sorted(doc_words)
+
+
+def test_root_help_at_80_columns() -> None:
+    lines = _description(_help())
+    for line, after in zip(lines, [*lines[1:], ""], strict=True):
+        if line and after:
+            assert len(line) >= MIN_FILLED, f"root help broken after {line!r}"
+
+
+def test_help_text_joins_prose_and_keeps_examples() -> None:
+    doc = """Summary line.
+
+    First paragraph, hard
+    wrapped in the
+    source.
+
+    Examples:
+
+      s2r short --x 1
+
+      s2r generate-experts -n 10 --tasks push_left_red,push_right_blue --images --out experts_img   # a note
+    """
+    text = help_text(doc)
+    paragraphs = text.split("\n\n")
+    assert paragraphs[:3] == [
+        "Summary line.",
+        "First paragraph, hard wrapped in the source.",
+        "Examples:",
+    ]
+    assert paragraphs[3] == "  s2r short --x 1"
+    long = paragraphs[4].splitlines()
+    assert long[0] == "  # a note"
+    assert all(len(line) <= EXAMPLE_WIDTH for line in long)
+    assert all(line.endswith(" \\") for line in long[1:-1])
+    assert all(line.startswith("      --") for line in long[2:])
+    assert _words(" ".join(long[1:])) == [
+        "s2r",
+        "generate-experts",
+        "-n",
+        "10",
+        "--tasks",
+        "push_left_red,push_right_blue",
+        "--images",
+        "--out",
+        "experts_img",
+    ]
+
+
+def test_help_text_of_nothing_is_empty() -> None:
+    assert help_text(None) == ""

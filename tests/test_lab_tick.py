@@ -16,9 +16,11 @@ import numpy as np
 import pytest
 
 from s2r_cli.backends.lab import server as lab_server
+from s2r_cli.backends.lab import server_loop
+from s2r_cli.backends.lab.packets import PACKET_BYTES, UDP_COMMAND_BYTES
 from s2r_cli.backends.lab.scene import LabSceneExtras, add_lab_scene
 from s2r_cli.backends.lab.state import N_FLOATS, STATE_FLOATS
-from s2r_cli.backends.lab.tick import PACKET_BYTES, LabTick
+from s2r_cli.backends.lab.tick import LabTick
 from s2r_cli.config import Config
 
 franky_sim = pytest.importorskip("franky_sim")
@@ -104,9 +106,9 @@ def test_fast_tick_reproduces_franky_sim_tick():
     sim_a, srv_a, robot_a = _build("127.0.0.201")
     sim_b, srv_b, robot_b = _build("127.0.0.202")
     try:
-        lab_server._add_velocity_feedforward(robot_a)
+        server_loop.add_velocity_feedforward(robot_a)
         rs_a = srv_a.robot_servers[0]
-        tick = LabTick(sim_b, srv_b, dq_ff_max=lab_server._DQ_MAX)
+        tick = LabTick(sim_b, srv_b, dq_ff_max=server_loop.DQ_MAX)
         rs_b = tick.rs
         pending: list[bytes] = []
 
@@ -177,9 +179,7 @@ def test_fast_tick_reproduces_franky_sim_tick():
 
 
 def test_udp_command_size_matches_franky_sim():
-    from s2r_cli.backends.lab import tick as lab_tick
-
-    assert UDPCommand.STRUCT.size == lab_tick._UDP_COMMAND_BYTES
+    assert UDPCommand.STRUCT.size == UDP_COMMAND_BYTES
 
 
 def _start_second_motion_with_a_stale_finish(rs, take) -> None:
@@ -213,13 +213,13 @@ def test_a_stale_finish_does_not_end_the_next_motion():
         _start_second_motion_with_a_stale_finish(rs_a, rs_a._handle_udp_command)
         assert rs_a.current_motion_id == 0  # franky-sim: motion 2 is over before it began
 
-        tick = LabTick(sim_b, srv_b, dq_ff_max=lab_server._DQ_MAX)
+        tick = LabTick(sim_b, srv_b, dq_ff_max=server_loop.DQ_MAX)
         tick.step(set())
         taken = []
         _start_second_motion_with_a_stale_finish(
             tick.rs, lambda data: taken.append(tick.accept_command(data))
         )
-        assert taken == [True, True, False] and tick.stale_commands == 1
+        assert taken == [True, True, False] and tick.gate.stale_commands == 1
         assert tick.rs.current_motion_id == 2  # the lab: motion 2 runs
     finally:
         for srv, sim in ((srv_a, sim_a), (srv_b, sim_b)):
@@ -233,7 +233,7 @@ def test_a_command_faster_than_the_joint_limits_is_a_reflex():
     it and keeps the reason for the server, which stops the motion."""
     sim, srv, _ = _build("127.0.0.205")
     try:
-        tick = LabTick(sim, srv, dq_ff_max=lab_server._DQ_MAX, dq_limit=lab_server._DQ_MAX)
+        tick = LabTick(sim, srv, dq_ff_max=server_loop.DQ_MAX, dq_limit=server_loop.DQ_MAX)
         tick.step(set())
         rs = tick.rs
         q = np.asarray(Config().robot.ready_q_rad)
@@ -245,11 +245,11 @@ def test_a_command_faster_than_the_joint_limits_is_a_reflex():
         )
         assert tick.accept_command(_udp(100, q_c=q))
         assert tick.accept_command(_udp(101, q_c=q + 0.002))  # 2 rad/s: within 2.62
-        assert tick.reflex is None
+        assert tick.gate.reflex is None
         assert tick.accept_command(_udp(111, q_c=q + 0.022))  # 2 rad/s over the 10 ms answered
         assert not tick.accept_command(_udp(112, q_c=q + 0.022 + np.r_[0.008, 0, 0, 0, 0, 0, 0]))
-        assert tick.reflex is not None
-        assert "joint 1 at 8.00 rad/s (limit 2.62" in tick.reflex
+        assert tick.gate.reflex is not None
+        assert "joint 1 at 8.00 rad/s (limit 2.62" in tick.gate.reflex
     finally:
         srv.cleanup()
         sim.cleanup()

@@ -47,7 +47,14 @@ def test_slow_window_outside_motion_is_recorded_not_a_violation():
     assert violation is None and f.violation is None
     assert f.min_window_sim_wall == pytest.approx(2 / 3, abs=0.01)
     # and gap-report excludes such an episode all the same, saying why
-    entry = EpisodeEntry(0, "push_left_red", "push", "bags/x", "success", realtime=f.to_json())
+    entry = EpisodeEntry(
+        episode_id=0,
+        task="push_left_red",
+        instruction="push",
+        bag="bags/x",
+        status="success",
+        realtime=f.to_json(),
+    )
     problem = realtime_problem(entry, 0.9)
     assert problem is not None and "below real time (sim/wall 0.67" in problem
 

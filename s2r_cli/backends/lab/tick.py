@@ -14,7 +14,7 @@ connect, move, stop, gripper commands, UDP "motion finished"), and replaces the 
   an exception per socket per tick; a TCP socket is read only when readable (and for a short
   window after, since franky-sim parses one message per call).
 * **Control**: franky-sim's joint PD law ``kp (q_d - q) - kv dq + C(q, dq) dq`` with its two
-  torque clips, plus s2r's velocity feed-forward ``kv dq_d`` (see ``lab_server``), with one
+  torque clips, plus s2r's velocity feed-forward ``kv dq_d`` (see ``server_loop``), with one
   ``nonLinearEffects`` and one ``computeGeneralizedGravity`` call instead of ``computeAllTerms``.
   Cartesian position targets go through franky-sim's own 5-step damped least-squares IK.
 * **State**: the same fields with the same filters (exponential finite differences, alpha 0.95)
@@ -22,7 +22,7 @@ connect, move, stop, gripper commands, UDP "motion finished"), and replaces the 
   reported ``O_T_EE`` is FK(``q_d``) (its Pinocchio frame placement is aliased), ``ddq_d`` is the
   filtered derivative of the *measured* ``dq``.
 * **Packets**: one preallocated float32 buffer in franky-sim's wire layout; each tick writes
-  the dynamic fields and sends the buffer with one ``sendto``.
+  the dynamic fields and sends the buffer with one ``sendto`` (``lab.packets``).
 
 ``tests/test_lab_tick.py`` runs franky-sim's own tick and this one side by side on identical
 command sequences and compares the state packets field by field.
@@ -34,12 +34,20 @@ A velocity or torque motion is refused (the motion is stopped, franky raises on 
 from __future__ import annotations
 
 import select
-import struct
 from typing import Any
 
 import numpy as np
 import pinocchio as pin
 
+from s2r_cli.backends.lab.commands import CommandGate
+from s2r_cli.backends.lab.packets import (
+    PACKET_BYTES,
+    UDP_COMMAND_BYTES,
+    Packets,
+    install_state_property,
+    mode_tables,
+    write_static_fields,
+)
 from s2r_cli.backends.lab.state import (
     DYNAMIC_OFFSETS,
     N_FLOATS,
@@ -51,28 +59,7 @@ from s2r_cli.backends.lab.state import (
 
 F64 = np.ndarray
 
-#: message id (uint64) + floats + motion generator mode, controller mode (uint8) + 41 errors +
-#: 41 reflex reasons + robot mode (uint8) + control command success rate (float32)
-PACKET_BYTES = 8 + 4 * N_FLOATS + 2 + 41 + 41 + 1 + 4
-_TAIL = 8 + 4 * N_FLOATS  # offset of the mode bytes
-_GRIPPER = struct.Struct("<I dd?H")
-_MESSAGE_ID = struct.Struct("<Q")
-_UDP_COMMAND_BYTES = 371  # franky-sim's UDPCommand.STRUCT (checked in tests/test_lab_tick.py)
-_FINISHED_AT = (
-    8 + 8 * (7 + 7 + 16 + 6 + 2) + 1
-)  # offset of motion_generation_finished  # message id, width, max width, is grasping, temperature
-
-_ALPHA = 0.95  # franky-sim's finite-difference filter
 _TCP_WINDOW_TICKS = 50  # keep reading a TCP socket this long after it was readable
-
-
-def _franka_pose(pose: Any) -> F64:
-    """SE3 -> libfranka's column-major 4x4 as 16 values."""
-    return np.asarray(pose.homogeneous, dtype=np.float64).flatten(order="F")
-
-
-class UnsupportedMotion(RuntimeError):
-    """A motion mode the fast tick does not implement (velocity, torque)."""
 
 
 class LabTick:
@@ -96,7 +83,6 @@ class LabTick:
         dq_limit: F64 | None = None,
     ) -> None:
         from franky_sim import constants
-        from franky_sim.franka_robot_protocol import RobotMode
 
         if len(server.robot_servers) != 1:
             raise ValueError("LabTick drives exactly one robot")
@@ -114,11 +100,8 @@ class LabTick:
         self._tau_hi = np.asarray(constants.FRANKA_TORQUE_LIMITS_HIGH, dtype=np.float64)
         self._hand_force_limit = float(constants.FRANKA_HAND_FORCE_LIMIT)
         self._dq_ff_max = None if dq_ff_max is None else np.asarray(dq_ff_max, dtype=np.float64)
-        self._gripper_every_n = max(1, int(gripper_every_n))
         self._extra = tuple(extra_fds)
-        self._robot_mode_move = int(RobotMode.kMove)
-        self._robot_mode_idle = int(RobotMode.kIdle)
-        self._modes = self._mode_tables()
+        self._modes = mode_tables()
 
         self.t = float(r._BaseRobot__t)  # the robot's clock: += 0.001 per tick, as franky-sim
         self.prev_t = float(r._BaseRobot__prev_t)
@@ -127,7 +110,7 @@ class LabTick:
         # -- filters (franky-sim's tracked components) --
         self._filters = StateFilters()
         self._no_elbow = np.zeros(2)
-        # -- the velocity feed-forward estimate (lab_server._add_velocity_feedforward) --
+        # -- the velocity feed-forward estimate (server_loop.add_velocity_feedforward) --
         self._ff_q: F64 | None = None
         self._ff_n = 0
         self._ff_dq = np.zeros(7)
@@ -144,9 +127,7 @@ class LabTick:
         self._Oc_obs = True
         self._tau_d = np.zeros(7)
         self._applied = np.zeros(7)
-        # -- the published state (what :meth:`state_fields` returns) --
-        self._pkt = bytearray(PACKET_BYTES)
-        self._floats = np.frombuffer(self._pkt, dtype="<f4", count=N_FLOATS, offset=8)
+        # -- the published state (:attr:`fields`, views of the packet's float64 image) --
         self._work = np.zeros(N_FLOATS)
         self._views: dict[str, F64] = {}
         o = 0
@@ -154,20 +135,12 @@ class LabTick:
             self._views[name] = self._work[o : o + n]
             o += n
         self.fields: dict[str, F64] = self._views
-        self._gpkt = bytearray(_GRIPPER.size)
+        self._packets = Packets(self.rs, self.gs, r, self._work, self._modes, gripper_every_n)
         self._ubuf = bytearray(2048)
-        self._motion_id = 0
-        self._motion_first_state = 0
-        #: commands dropped: answering a state from before the current motion / of a wrong size
-        self.stale_commands = 0
-        self.malformed_commands = 0
-        #: joint velocity bound of a command step (FR3 dq_max), ``None``: unchecked
-        self._dq_limit = None if dq_limit is None else np.asarray(dq_limit, dtype=np.float64)
-        self._last_command: tuple[int, int, F64] | None = None
-        #: why the robot would have stopped with a reflex (read and cleared by the server loop)
-        self.reflex: str | None = None
+        #: what a real FR3 refuses of the UDP commands (stale ones, the joint velocity reflex)
+        self.gate = CommandGate(self.rs, self._modes["M"].POSITION, dq_limit)
         self.refresh_static()
-        self._install_state_property()
+        install_state_property(self.robot, self.fields)
 
     # -- franky-sim internals (pinned franky-sim==1.0.4; see tests/test_lab_tick.py) ----------
 
@@ -179,69 +152,9 @@ class LabTick:
     def _pin_data(self) -> Any:
         return self.robot._BaseRobot__data  # replaced by set_load / set_NE_T_EE: never cache
 
-    def _mode_tables(self) -> dict[str, Any]:
-        from franky_sim.franka_robot_protocol import StateControllerMode as C
-        from franky_sim.franka_robot_protocol import StateMotionGeneratorMode as G
-        from franky_sim.franka_robot_server import ControlMode as M
-        from franky_sim.franka_robot_server import ImpedanceControlMode as Imp
-
-        return {
-            "M": M,
-            "gen": {
-                M.POSITION: int(G.kJointPosition),
-                M.VELOCITY: int(G.kJointVelocity),
-                M.CARTESIAN_POSITION: int(G.kCartesianPosition),
-                M.CARTESIAN_VELOCITY: int(G.kCartesianVelocity),
-                M.IDLE: int(G.kIdle),
-                M.TORQUE: int(G.kNone),
-            },
-            "ctrl": {
-                Imp.JOINT_IMPEDANCE: int(C.kJointImpedance),
-                Imp.CARTESIAN_IMPEDANCE: int(C.kCartesianImpedance),
-                Imp.NONE: int(C.kOther),
-            },
-            "ext": int(C.kExternalController),
-        }
-
-    def _install_state_property(self) -> None:
-        """franky-sim's TCP handlers read ``robot.state`` (start/stop motion, StopMove): serve
-        them this tick's values (its own tracked components are no longer evaluated)."""
-        from franky_sim.franka_robot_state import FrankaRobotState
-
-        tick = self
-        base = type(self.robot)
-
-        class _Robot(base):  # type: ignore[misc, valid-type]
-            @property
-            def state(self) -> Any:
-                f = tick.fields
-                return FrankaRobotState(
-                    **{k: tuple(float(x) for x in v) for k, v in f.items() if k in _TUPLE_FIELDS},
-                    m_ee=float(f["m_ee"][0]),
-                    m_load=float(f["m_load"][0]),
-                    control_command_success_rate=1.0,
-                )
-
-        _Robot.__name__ = base.__name__
-        self.robot.__class__ = _Robot
-
     def refresh_static(self) -> None:
         """Fields that change only through TCP commands (load, NE_T_EE, EE_T_K)."""
-        r = self.robot
-        p = r._BaseRobot__robot_parameters
-        tcp0 = r._BaseRobot__initial_tcp_placement
-        ne_t_ee = np.asarray(r._BaseRobot__NE_T_EE, dtype=np.float64)
-        v = self._views
-        v["F_T_EE"][:] = _franka_pose(tcp0 * pin.SE3(ne_t_ee.reshape((4, 4), order="F")))
-        v["EE_T_K"][:] = r.EE_T_K
-        v["F_T_NE"][:] = _franka_pose(tcp0)
-        v["NE_T_EE"][:] = ne_t_ee
-        v["m_ee"][:] = p.ee_mass
-        v["I_ee"][:] = p.ee_inertia
-        v["F_x_Cee"][:] = p.ee_com[:3]
-        v["m_load"][:] = r.m_load
-        v["I_load"][:] = r.I_load
-        v["F_x_Cload"][:] = r.F_x_Cload[:3]
+        write_static_fields(self.robot, self._views)
 
     # -- one tick -------------------------------------------------------------------------------
 
@@ -279,7 +192,7 @@ class LabTick:
         self._hand_pre_step()
         self._mj.mj_step(self.robot.model, self.robot.data)
         self._post_step()
-        self._send()
+        self._packets.send(self.ticks)
         self.ticks += 1
 
     def _serve_tcp(self, s: Any, ready_ids: set[int]) -> None:
@@ -305,67 +218,18 @@ class LabTick:
                 return
             except OSError:  # the client went away: franky-sim resets on the TCP side
                 return
-            if n != _UDP_COMMAND_BYTES:
-                self.malformed_commands += 1
+            if n != UDP_COMMAND_BYTES:
+                self.gate.malformed_commands += 1
                 continue
             self.accept_command(bytes(buf[:n]))
 
     def note_motion_start(self) -> None:
         """Remember the first state message id of a motion that has just started."""
-        motion_id = self.rs._FrankaRobotServer__current_motion_id
-        if motion_id != self._motion_id:
-            self._motion_id = motion_id
-            if motion_id:
-                self._motion_first_state = self.rs._FrankaServer__message_id
+        self.gate.note_motion_start()
 
     def accept_command(self, data: bytes) -> bool:
-        """Hand one UDP command to franky-sim's handler, unless it is stale.
-
-        libfranka stamps each command with the id of the state it answers. A command answering a
-        state sent *before* the current motion started belongs to the previous motion: libfranka
-        keeps sending ``motion_generation_finished`` commands until it sees the robot idle, and
-        under load the last of them reach the server in the same tick as the next Move. franky-sim
-        takes them for the new motion: it stops the motion it has just started and reports it
-        finished, and the arm skips a whole motion (``tests/test_lab_tick.py`` shows it). A real
-        FR3 ignores them; so does the lab. Returns whether the command was taken."""
-        self.note_motion_start()
-        (message_id,) = _MESSAGE_ID.unpack_from(data)
-        if self._motion_id and message_id < self._motion_first_state:
-            self.stale_commands += 1
-            return False
-        if not self._within_velocity_limits(data, message_id):
-            return False
-        self.rs._handle_udp_command(data)
-        return True
-
-    def _within_velocity_limits(self, data: bytes, message_id: int) -> bool:
-        """A real FR3 refuses a joint position command whose step from the previous one exceeds
-        the joint velocity limits (its ``joint_motion_generator_velocity_limits_violation``
-        reflex). franky-sim applies any jump: after the client stalled, one command moved a
-        joint at 6 rad/s to its limit (a recorded lab path 88 cm off). The step is measured over
-        the states the two commands answer; a violation is kept in :attr:`reflex` (the server
-        stops the motion) and the command is dropped."""
-        rs, limit = self.rs, self._dq_limit
-        if limit is None or rs._FrankaRobotServer__control_mode != self._modes["M"].POSITION:
-            self._last_command = None
-            return True
-        if data[_FINISHED_AT]:
-            return True
-        q_c = np.frombuffer(data, dtype="<f8", count=7, offset=8)
-        last = self._last_command
-        self._last_command = (self._motion_id, message_id, q_c.copy())
-        if last is None or last[0] != self._motion_id or message_id <= last[1]:
-            return True
-        speed = np.abs(q_c - last[2]) / ((message_id - last[1]) * 0.001)
-        j = int(np.argmax(speed / limit))
-        if speed[j] <= limit[j]:
-            return True
-        self.reflex = (
-            f"joint motion generator velocity limits violation: a command moved joint {j + 1} at "
-            f"{speed[j]:.2f} rad/s (limit {limit[j]:.2f}; the controlling process stalled?)"
-        )
-        self._last_command = last
-        return False
+        """Hand one UDP command to franky-sim's handler unless the :attr:`gate` refuses it."""
+        return self.gate.accept(data)
 
     # -- control (franky-sim's controllers, lean) -----------------------------------------------
 
@@ -503,55 +367,15 @@ class LabTick:
 
     # -- packets -------------------------------------------------------------------------------
 
+    # -- packets -------------------------------------------------------------------------------
+
     def mode_bytes(self) -> tuple[int, int, int]:
         """(motion generator mode, controller mode, robot mode) as franky-sim reports them."""
-        rs, tab = self.rs, self._modes
-        mode = rs._FrankaRobotServer__control_mode
-        if mode == tab["M"].TORQUE:
-            ctrl = tab["ext"]
-        else:
-            ctrl = tab["ctrl"][rs._FrankaRobotServer__impedance_control_mode]
-        move = rs._FrankaRobotServer__current_motion_id > 0
-        return tab["gen"][mode], ctrl, self._robot_mode_move if move else self._robot_mode_idle
+        return self._packets.mode_bytes()
 
     def state_packet(self) -> bytes:
         """This tick's state as franky-sim's ``pack_state`` bytes (without the message id)."""
-        self._fill_packet()
-        return bytes(self._pkt[8:])
-
-    def _fill_packet(self) -> None:
-        self._floats[:] = self._work
-        gen, ctrl, robot_mode = self.mode_bytes()
-        pkt = self._pkt
-        pkt[_TAIL] = gen
-        pkt[_TAIL + 1] = ctrl
-        pkt[_TAIL + 2 + 82] = robot_mode
-        struct.pack_into("<f", pkt, _TAIL + 2 + 82 + 1, 1.0)
-
-    def _send(self) -> None:
-        rs, gs = self.rs, self.gs
-        udp = rs._FrankaServer__udp_socket
-        if udp is not None:
-            self._fill_packet()
-            mid = rs._FrankaServer__message_id
-            struct.pack_into("<Q", self._pkt, 0, mid)
-            udp.sendto(
-                self._pkt, (rs._FrankaServer__client_address, rs._FrankaServer__client_udp_port)
-            )
-            rs._FrankaServer__message_id = mid + 1
-        if gs is None or self.ticks % self._gripper_every_n:
-            return
-        gudp = gs._FrankaServer__udp_socket
-        if gudp is not None:
-            mid = gs._FrankaServer__message_id
-            _GRIPPER.pack_into(
-                self._gpkt, 0, mid, self.robot.hand_width, gs._max_width, gs._is_grasping, 20
-            )
-            gudp.sendto(
-                self._gpkt, (gs._FrankaServer__client_address, gs._FrankaServer__client_udp_port)
-            )
-            gs._FrankaServer__message_id = mid + 1
+        return self._packets.state_packet()
 
 
-#: FrankaRobotState fields that are tuples of floats (the rest are modes and scalars)
-_TUPLE_FIELDS = frozenset(n for n, c in STATE_FLOATS if n not in ("m_ee", "m_load"))
+__all__ = ["PACKET_BYTES", "LabTick"]

@@ -104,7 +104,7 @@ def test_refuses_a_folder_holding_another_session(
     with pytest.raises(SessionError) as err:
         make(path, experts, **{field: other})
     msg = str(err.value)
-    assert "\n" not in msg and f"{path} holds another session ({field} " in msg
+    assert "\n" not in msg and f"{path} holds another session: field {field} is " in msg
     assert Session.open(path).entry(0) is not None  # nothing finished lost
 
 
@@ -137,16 +137,20 @@ def test_open_errors_name_file_and_field(tmp_path: Path, experts: Path) -> None:
         return str(err.value)
 
     assert "field 'format' is 'x'" in broken(lambda d: d.update(format="x"))
-    assert "episodes[0]: field 'status' is 'done'" in broken(
+    assert "episodes[0].status 'done': expected 'success', 'failure' or 'aborted'" in broken(
         lambda d: d["episodes"][0].update(status="done")
     )
-    assert "episodes[0]: missing field 'task'" in broken(lambda d: d["episodes"][0].pop("task"))
-    assert "field 'duration_s' must be int/float or null" in broken(
+    assert "episodes[0].task: missing" in broken(lambda d: d["episodes"][0].pop("task"))
+    assert "episodes[0].duration_s 'long': expected a valid number" in broken(
         lambda d: d["episodes"][0].update(duration_s="long")
     )
-    assert "field 'episode_id' must be int" in broken(
+    assert "episodes[0].episode_id True: " in broken(
         lambda d: d["episodes"][0].update(episode_id=True)
     )
+    # every problem at once, in one line
+    msg = broken(lambda d: (d.pop("backend"), d["episodes"][0].update(status="done", task=3)))
+    assert "\n" not in msg and msg.startswith(f"{index}: 3 invalid fields: ")
+    assert "backend: missing" in msg and "episodes[0].task 3: expected a valid string" in msg
     assert "appears twice" in broken(lambda d: d["episodes"].append(d["episodes"][0]))
     assert str(index) in broken(lambda d: d.pop("backend"))
     index.write_text('{"format": "s2r-session", ')
@@ -158,7 +162,7 @@ def test_mark_validation(tmp_path: Path, experts: Path) -> None:
     s = make(tmp_path / "run", experts)
     with pytest.raises(SessionError, match="status 'ok'"):
         mark(s, 0, "ok")
-    with pytest.raises(SessionError, match="duration_s must be finite"):
+    with pytest.raises(SessionError, match="duration_s nan: expected a finite number"):
         mark(s, 0, "success", duration_s=float("nan"))
     with pytest.raises(SessionError, match="outside the session folder"):
         mark(s, 0, "success", bag=tmp_path / "elsewhere")

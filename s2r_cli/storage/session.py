@@ -13,28 +13,26 @@ are not a session at all), so two experiments never mix in one index.
 
 from __future__ import annotations
 
-import json
-import math
 import os
 import shutil
 import threading
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, fields
 from pathlib import Path
 from types import MappingProxyType
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal, Self
 
-import numpy as np
+from pydantic import field_serializer, field_validator, model_validator
 
-from s2r_cli import __version__
-from s2r_cli.errors import SessionError, choices
+from s2r_cli.errors import S2RError, SessionError, choices
 from s2r_cli.recording.paths import aborted_path
-from s2r_cli.storage.atomic import write_text_atomic
-from s2r_cli.storage.jsonable import json_default
+from s2r_cli.storage.index import IndexFile, Record
+from s2r_cli.storage.jsonable import to_jsonable
 
 FORMAT = "s2r-session"
 FORMAT_VERSION = 1
+#: The session index file, in the session folder.
 INDEX_NAME = "session.json"
+#: The folder of the session's bags, in the session folder.
 BAGS_DIR = "bags"
 
 Kind = Literal["replay", "evaluate"]
@@ -46,10 +44,39 @@ FINISHED: tuple[str, ...] = ("success", "failure")
 #: The fields that make two sessions the same experiment.
 IDENTITY_FIELDS: tuple[str, ...] = ("kind", "experts", "backend", "executor")
 
+__all__ = [
+    "BAGS_DIR",
+    "FINISHED",
+    "FORMAT",
+    "FORMAT_VERSION",
+    "IDENTITY_FIELDS",
+    "INDEX_NAME",
+    "KINDS",
+    "STATUSES",
+    "EpisodeEntry",
+    "Kind",
+    "Session",
+    "SessionIndex",
+    "SessionInfo",
+    "Status",
+    "bag_name",
+]
 
-@dataclass(frozen=True)
-class EpisodeEntry:
-    """One episode of the session index (times in seconds; ``bag`` relative to the session)."""
+
+def _read_only(value: Mapping[str, Any] | None) -> Mapping[str, Any] | None:
+    return None if value is None else MappingProxyType(dict(value))
+
+
+def _as_dict(value: Mapping[str, Any] | None) -> dict[str, Any] | None:
+    return None if value is None else dict(value)
+
+
+class EpisodeEntry(Record):
+    """One episode of the session index (times in seconds; ``bag`` relative to the session).
+
+    Frozen; construct it directly (keywords) and record it with :meth:`Session.put`."""
+
+    ERROR: ClassVar[type[S2RError]] = SessionError
 
     episode_id: int
     task: str
@@ -68,27 +95,84 @@ class EpisodeEntry:
     #: ``None`` where the backend keeps its own time (sim, fr3)
     realtime: Mapping[str, Any] | None = None
 
+    @field_validator("episode_id", mode="before")
+    @classmethod
+    def _not_bool(cls, v: Any) -> Any:
+        if isinstance(v, bool):  # JSON true is not an episode id
+            raise ValueError("expected an integer >= 0, not a boolean")
+        return v
+
+    @field_validator("episode_id")
+    @classmethod
+    def _non_negative(cls, v: int) -> int:
+        if v < 0:
+            raise ValueError("expected an integer >= 0")
+        return v
+
+    @field_validator("calibration", "realtime")
+    @classmethod
+    def _frozen_mapping(cls, v: Mapping[str, Any] | None) -> Mapping[str, Any] | None:
+        return _read_only(v)
+
+    @field_serializer("calibration", "realtime")
+    def _plain_mapping(self, v: Mapping[str, Any] | None) -> dict[str, Any] | None:
+        return _as_dict(v)
+
     @property
     def finished(self) -> bool:
         return self.status in FINISHED
 
 
-@dataclass(frozen=True)
-class SessionInfo:
+class SessionInfo(IndexFile):
     """The header of ``session.json``: what experiment this session is."""
+
+    FORMAT: ClassVar[str] = FORMAT
+    FORMAT_VERSION: ClassVar[int] = FORMAT_VERSION
+    WHAT: ClassVar[str] = "session"
+    IDENTITY: ClassVar[tuple[str, ...]] = IDENTITY_FIELDS
+    ERROR: ClassVar[type[S2RError]] = SessionError
 
     kind: Kind
     experts: str | None
     backend: str
     executor: str
     config: Mapping[str, Any]
-    s2r_version: str
+
+    @field_validator("config")
+    @classmethod
+    def _frozen_config(cls, v: Mapping[str, Any]) -> Mapping[str, Any]:
+        return MappingProxyType(dict(v))
+
+    @field_serializer("config")
+    def _plain_config(self, v: Mapping[str, Any]) -> dict[str, Any]:
+        return dict(v)
+
+
+class SessionIndex(SessionInfo):
+    """``session.json``: the header and the episodes, sorted by id."""
+
+    episodes: tuple[EpisodeEntry, ...]
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> Self:
+        seen: set[int] = set()
+        for i, e in enumerate(self.episodes):
+            if e.episode_id in seen:
+                raise ValueError(f"episodes[{i}]: episode_id {e.episode_id} appears twice")
+            seen.add(e.episode_id)
+        return self
+
+    @property
+    def info(self) -> SessionInfo:
+        return SessionInfo.model_construct(
+            **{name: getattr(self, name) for name in SessionInfo.model_fields}
+        )
 
 
 def _jsonable(value: Any, what: str) -> Any:
     """A plain-JSON copy of ``value`` (numpy converted); refuses NaN/inf and other objects."""
     try:
-        return json.loads(json.dumps(value, default=json_default, allow_nan=False))
+        return to_jsonable(value)
     except (TypeError, ValueError) as err:
         raise SessionError(f"{what}: not JSON serialisable: {err}") from err
 
@@ -133,24 +217,18 @@ class Session:
         path = Path(path)
         if kind not in KINDS:
             raise SessionError(f"session kind {kind!r}: expected {choices(KINDS)}")
-        info = SessionInfo(
+        index = path / INDEX_NAME
+        info = SessionInfo.build(
+            index,
             kind=kind,
             experts=_resolve_experts(experts),
             backend=str(backend),
             executor=str(executor),
-            config=MappingProxyType(_jsonable(dict(config), f"{path / INDEX_NAME}: config")),
-            s2r_version=__version__,
+            config=_jsonable(dict(config), f"{index}: config"),
         )
-        index = path / INDEX_NAME
         if index.exists():
             existing = cls.open(path)
-            for name in IDENTITY_FIELDS:
-                have, want = getattr(existing.info, name), getattr(info, name)
-                if have != want:
-                    raise SessionError(
-                        f"{path} holds another session ({name} {have!r}, this run {want!r}); "
-                        "choose another --out folder"
-                    )
+            existing.info.check_same(info, path)
             return existing
         if path.exists():
             if not path.is_dir():
@@ -169,18 +247,14 @@ class Session:
 
     @classmethod
     def open(cls, path: Path | str) -> Session:
-        """Load an existing session; :class:`SessionError` naming the file and field if invalid."""
+        """Load an existing session; :class:`SessionError` naming the file and every bad field."""
         path = Path(path)
         index = path / INDEX_NAME
         if not index.is_file():
             what = "does not exist" if not path.exists() else f"has no {INDEX_NAME}"
             raise SessionError(f"{path}: session folder {what}")
-        try:
-            raw = json.loads(index.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise SessionError(f"{index}: not a readable JSON file ({err})") from err
-        info, entries = _parse(raw, str(index))
-        return cls(path, info, entries)
+        doc = SessionIndex.load(index)
+        return cls(path, doc.info, {e.episode_id: e for e in doc.episodes})
 
     # -- queries -------------------------------------------------------------------------------
     @property
@@ -257,52 +331,20 @@ class Session:
         ``entry.bag`` may be absolute (inside the session) or relative to it; the stored entry
         has it relative, ``reason`` on one line and numpy values in ``calibration``/``realtime``
         converted to plain JSON."""
-        episode_id = entry.episode_id
-        where = f"{self.index_path}: episode {episode_id}"
-        if entry.status not in STATUSES:
-            raise SessionError(f"{where}: status {entry.status!r}, expected {choices(STATUSES)}")
-        if (
-            isinstance(episode_id, bool)
-            or not isinstance(episode_id, int | np.integer)
-            or episode_id < 0
-        ):
-            raise SessionError(f"{where}: episode_id must be an int >= 0")
+        where = f"{self.index_path}: episode {entry.episode_id}"
         bag = entry.bag
-        bag_rel: str | None
-        if bag is None:
-            bag_rel = None
-        elif Path(bag).is_absolute():
-            bag_rel = self.relpath(Path(bag))
-        else:
-            bag_rel = Path(bag).as_posix()
-        floats = {
-            "t_start_unix": entry.t_start_unix,
-            "duration_s": entry.duration_s,
-            "motion_s": entry.motion_s,
-            "placement_error_m": entry.placement_error_m,
-        }
-        for name, value in floats.items():
-            if value is not None and not math.isfinite(float(value)):
-                raise SessionError(f"{where}: {name} must be finite, got {value}")
-        calibration, realtime = entry.calibration, entry.realtime
-        stored = EpisodeEntry(
-            episode_id=int(episode_id),
-            task=str(entry.task),
-            instruction=str(entry.instruction),
-            bag=bag_rel,
-            status=entry.status,
+        if bag is not None and Path(bag).is_absolute():
+            bag = self.relpath(Path(bag))
+        elif bag is not None:
+            bag = Path(bag).as_posix()
+        data = {name: getattr(entry, name) for name in EpisodeEntry.model_fields}
+        data.update(
+            bag=bag,
             reason=" ".join(str(entry.reason).split()),  # one line
-            t_start_unix=_float(entry.t_start_unix),
-            duration_s=_float(entry.duration_s),
-            motion_s=_float(entry.motion_s),
-            calibration=None
-            if calibration is None
-            else MappingProxyType(_jsonable(dict(calibration), f"{where}: calibration")),
-            placement_error_m=_float(entry.placement_error_m),
-            realtime=None
-            if realtime is None
-            else MappingProxyType(_jsonable(dict(realtime), f"{where}: realtime")),
+            calibration=_jsonable(_as_dict(entry.calibration), f"{where}: calibration"),
+            realtime=_jsonable(_as_dict(entry.realtime), f"{where}: realtime"),
         )
+        stored = EpisodeEntry.build(where, **data)  # re-validated: model_construct'ed entries too
         with self._lock:
             self._entries[stored.episode_id] = stored
             self._write_locked()
@@ -325,128 +367,28 @@ class Session:
         realtime: Mapping[str, Any] | None = None,
     ) -> EpisodeEntry:
         """Record the outcome of one episode: :meth:`put` of the entry these fields make."""
-        return self.put(
-            EpisodeEntry(
-                episode_id=episode_id,
-                task=task,
-                instruction=instruction,
-                bag=None if bag is None else str(bag),
-                status=status,
-                reason=reason,
-                t_start_unix=t_start_unix,
-                duration_s=duration_s,
-                motion_s=motion_s,
-                calibration=calibration,
-                placement_error_m=placement_error_m,
-                realtime=realtime,
-            )
+        entry = EpisodeEntry.build(
+            f"{self.index_path}: episode {episode_id}",
+            episode_id=episode_id,
+            task=task,
+            instruction=instruction,
+            bag=None if bag is None else str(bag),
+            status=status,
+            reason=reason,
+            t_start_unix=t_start_unix,
+            duration_s=duration_s,
+            motion_s=motion_s,
+            calibration=calibration,
+            placement_error_m=placement_error_m,
+            realtime=realtime,
         )
+        return self.put(entry)
 
     def _write(self) -> None:
         with self._lock:
             self._write_locked()
 
     def _write_locked(self) -> None:
-        doc = {
-            "format": FORMAT,
-            "format_version": FORMAT_VERSION,
-            "s2r_version": self.info.s2r_version,
-            "kind": self.info.kind,
-            "experts": self.info.experts,
-            "backend": self.info.backend,
-            "executor": self.info.executor,
-            "config": dict(self.info.config),
-            "episodes": [_entry_doc(e) for _, e in sorted(self._entries.items())],
-        }
-        text = json.dumps(doc, indent=2, default=json_default, allow_nan=False) + "\n"
-        try:
-            write_text_atomic(self.index_path, text)
-        except OSError as err:
-            raise SessionError(f"{self.index_path}: cannot write session index: {err}") from err
-
-
-def _entry_doc(e: EpisodeEntry) -> dict[str, Any]:
-    d = {f.name: getattr(e, f.name) for f in fields(e)}
-    d["calibration"] = None if e.calibration is None else dict(e.calibration)
-    d["realtime"] = None if e.realtime is None else dict(e.realtime)
-    return d
-
-
-# -- validation of a loaded index ---------------------------------------------------------------
-
-_MISSING = object()
-
-
-def _get(
-    d: Mapping[str, Any], key: str, types: tuple[type, ...], where: str, *, nullable: bool = False
-) -> Any:
-    value = d.get(key, _MISSING)
-    if value is _MISSING:
-        raise SessionError(f"{where}: missing field {key!r}")
-    if value is None and nullable:
-        return None
-    is_bad_bool = isinstance(value, bool) and bool not in types  # JSON true is not a number
-    if is_bad_bool or not isinstance(value, types):
-        names = "/".join(t.__name__ for t in types) + (" or null" if nullable else "")
-        raise SessionError(f"{where}: field {key!r} must be {names}, got {value!r}")
-    return value
-
-
-def _parse(raw: Any, where: str) -> tuple[SessionInfo, dict[int, EpisodeEntry]]:
-    if not isinstance(raw, dict):
-        raise SessionError(f"{where}: expected a JSON object, got {type(raw).__name__}")
-    fmt = raw.get("format")
-    if fmt != FORMAT:
-        raise SessionError(f"{where}: field 'format' is {fmt!r}, expected {FORMAT!r}")
-    fv = raw.get("format_version")
-    if fv != FORMAT_VERSION:
-        raise SessionError(f"{where}: field 'format_version' is {fv!r}, expected {FORMAT_VERSION}")
-    kind = _get(raw, "kind", (str,), where)
-    if kind not in KINDS:
-        raise SessionError(f"{where}: field 'kind' is {kind!r}, expected {choices(KINDS)}")
-    info = SessionInfo(
-        kind=kind,
-        experts=_get(raw, "experts", (str,), where, nullable=True),
-        backend=_get(raw, "backend", (str,), where),
-        executor=_get(raw, "executor", (str,), where),
-        config=MappingProxyType(_get(raw, "config", (dict,), where)),
-        s2r_version=str(raw.get("s2r_version", "unknown")),
-    )
-    episodes = _get(raw, "episodes", (list,), where)
-    entries: dict[int, EpisodeEntry] = {}
-    num = (int, float)
-    for i, e in enumerate(episodes):
-        w = f"{where}: episodes[{i}]"
-        if not isinstance(e, dict):
-            raise SessionError(f"{w}: expected an object, got {type(e).__name__}")
-        eid = _get(e, "episode_id", (int,), w)
-        if eid < 0:
-            raise SessionError(f"{w}: field 'episode_id' must be >= 0, got {eid}")
-        if eid in entries:
-            raise SessionError(f"{w}: episode_id {eid} appears twice")
-        status = _get(e, "status", (str,), w)
-        if status not in STATUSES:
-            raise SessionError(f"{w}: field 'status' is {status!r}, expected {choices(STATUSES)}")
-        calibration = _get(e, "calibration", (dict,), w, nullable=True)
-        realtime = e.get("realtime")  # absent in sessions recorded before s2r 0.2
-        if realtime is not None and not isinstance(realtime, dict):
-            raise SessionError(f"{w}: field 'realtime' must be an object or null, got {realtime!r}")
-        entries[eid] = EpisodeEntry(
-            episode_id=eid,
-            task=_get(e, "task", (str,), w),
-            instruction=_get(e, "instruction", (str,), w),
-            bag=_get(e, "bag", (str,), w, nullable=True),
-            status=status,
-            reason=_get(e, "reason", (str,), w),
-            t_start_unix=_float(_get(e, "t_start_unix", num, w, nullable=True)),
-            duration_s=_float(_get(e, "duration_s", num, w, nullable=True)),
-            motion_s=_float(_get(e, "motion_s", num, w, nullable=True)),
-            calibration=None if calibration is None else MappingProxyType(calibration),
-            placement_error_m=_float(_get(e, "placement_error_m", num, w, nullable=True)),
-            realtime=None if realtime is None else MappingProxyType(realtime),
-        )
-    return info, entries
-
-
-def _float(v: Any) -> float | None:
-    return None if v is None else float(v)
+        header = {name: getattr(self.info, name) for name in SessionInfo.model_fields}
+        episodes = tuple(e for _, e in sorted(self._entries.items()))
+        SessionIndex.model_construct(**header, episodes=episodes).write(self.index_path)

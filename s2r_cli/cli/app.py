@@ -6,15 +6,17 @@ from __future__ import annotations
 import inspect
 import signal
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import click
 import typer
 from typer.core import TyperGroup
 
 from s2r_cli import __version__
 from s2r_cli.cli.common import err_console
 from s2r_cli.errors import S2RError
+
+if TYPE_CHECKING:  # typer runs on its vendored copy of click
+    from typer._click import Context
 
 #: The longest example line of a help text, indent included: at 80 columns, rich's panel
 #: padding leaves 78, and a wrapped command line would not be one to copy.
@@ -67,7 +69,7 @@ def _example_lines(line: str) -> list[str]:
 
 
 class S2RGroup(TyperGroup):
-    def invoke(self, ctx: click.Context) -> Any:
+    def invoke(self, ctx: Context) -> Any:
         try:
             return super().invoke(ctx)
         except S2RError as exc:

@@ -229,3 +229,15 @@ class StateFilters:
     def __init__(self) -> None:
         self.fd = np.zeros((9, 16))
         self.pose = np.zeros(24)
+
+
+def compile_kernels() -> None:
+    """Compile (or load from numba's cache) every kernel now, on dummy data, with the argument
+    types of the tick. The first call of an uncompiled kernel takes seconds: made inside the
+    1 kHz loop it stalled the server past franky's connect timeout (seen on a fresh clone)."""
+    v7, v2, z = np.zeros(7), np.zeros(2), np.eye(4)
+    update_state(
+        np.zeros((9, 16)), np.zeros(24), 0.0, v7, v7, v7, True, v2, False, v7, v7,
+        np.zeros((6, 7)), z, z, False, True, np.zeros(N_FLOATS), DYNAMIC_OFFSETS,
+    )  # fmt: skip
+    joint_torques(v7, v7, v7, v7, v7, v7, v7, v7, v7, v7, np.empty(7), np.empty(7))

@@ -53,6 +53,7 @@ from s2r_cli.backends.lab.state import (
     N_FLOATS,
     STATE_FLOATS,
     StateFilters,
+    compile_kernels,
     joint_torques,
     update_state,
 )
@@ -109,6 +110,7 @@ class LabTick:
         self._tcp_window = {id(self.rs): 0, id(self.gs): 0}
         # -- filters (franky-sim's tracked components) --
         self._filters = StateFilters()
+        compile_kernels()  # before the server reports ready, not in its first tick
         self._no_elbow = np.zeros(2)
         # -- the velocity feed-forward estimate (server_loop.add_velocity_feedforward) --
         self._ff_q: F64 | None = None

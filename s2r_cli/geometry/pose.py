@@ -47,9 +47,8 @@ def check_unit_quat(q: ArrayLike, what: str = "quaternion", tol: float = UNIT_TO
     arr = _finite(q, what, (4,))
     norm = np.linalg.norm(arr, axis=-1)
     if np.any(np.abs(norm - 1.0) > tol):
-        raise PoseError(
-            f"{what}: not a unit quaternion (norm {np.max(np.abs(norm)):.6g}, expected 1 ± {tol})"
-        )
+        worst = float(np.ravel(norm)[np.argmax(np.abs(np.ravel(norm) - 1.0))])
+        raise PoseError(f"{what}: not a unit quaternion (norm {worst:.6g}, expected 1 ± {tol})")
     return normalize_quat(arr, what)
 
 

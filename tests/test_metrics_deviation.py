@@ -111,3 +111,16 @@ def test_dimension_mismatch_raises():
         directed_mean_deviation(np.zeros((2, 3)), np.zeros((2, 2)))
     with pytest.raises(MetricsError, match="at least 1"):
         project_onto_polyline(np.zeros((0, 3)), np.zeros((2, 3)))
+
+
+def test_point_segment_distance_matches_the_projection() -> None:
+    from s2r_cli.metrics import point_segment_distance
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        p, a, b = rng.normal(size=(3, 3))
+        want = project_onto_polyline(p[None], np.stack([a, b])).distance[0]
+        assert point_segment_distance(p, a, b) == pytest.approx(want, abs=1e-12)
+    assert point_segment_distance([3.0, 4.0], [0.0, 0.0], [0.0, 0.0]) == pytest.approx(5.0)
+    assert point_segment_distance([0.5, 1.0], [0.0, 0.0], [1.0, 0.0]) == pytest.approx(1.0)
+    assert point_segment_distance([2.0, 0.0], [0.0, 0.0], [1.0, 0.0]) == pytest.approx(1.0)

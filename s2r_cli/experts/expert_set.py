@@ -10,19 +10,19 @@ whose sub-folders are the shards of one set reads as that set.
 
 from __future__ import annotations
 
-import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
 from s2r_cli.config import Config, config_from_dict
-from s2r_cli.errors import EpisodeFileError, InputError
+from s2r_cli.errors import EpisodeFileError, InputError, S2RError
 from s2r_cli.experts.episodes import ExpertEpisode, load_episode
+from s2r_cli.storage.index import IndexFile, Record
 from s2r_cli.tasks import ALL_TASKS, Task
 
+#: The index of an expert set, in its folder.
 MANIFEST = "manifest.json"
 FORMAT = "s2r-expert-set"
 FORMAT_VERSION = 1
@@ -85,6 +85,51 @@ class ManifestEntry:
     attempts: int
 
 
+class ManifestCounts(Record):
+    episodes: int
+
+
+class ManifestFile(IndexFile):
+    """``manifest.json`` as stored (the :class:`Manifest` it holds, plus the header and counts)."""
+
+    FORMAT: ClassVar[str] = FORMAT
+    FORMAT_VERSION: ClassVar[int] = FORMAT_VERSION
+    WHAT: ClassVar[str] = "expert set"
+    ERROR: ClassVar[type[S2RError]] = EpisodeFileError
+    IDENTITY: ClassVar[tuple[str, ...]] = (
+        "seed",
+        "tasks",
+        "n_per_task",
+        "images",
+        "shard",
+        "config",
+    )
+    INDENT: ClassVar[int | None] = 1
+
+    seed: int
+    tasks: tuple[str, ...]
+    n_per_task: int
+    images: bool
+    shard: Shard | None
+    complete: bool
+    counts: ManifestCounts
+    config: dict[str, Any]
+    episodes: tuple[ManifestEntry, ...]
+
+    def manifest(self) -> Manifest:
+        return Manifest(
+            s2r_version=self.s2r_version,
+            config=self.config,
+            seed=self.seed,
+            tasks=self.tasks,
+            n_per_task=self.n_per_task,
+            images=self.images,
+            shard=self.shard,
+            complete=self.complete,
+            episodes=self.episodes,
+        )
+
+
 @dataclass(frozen=True)
 class Manifest:
     s2r_version: str
@@ -97,59 +142,34 @@ class Manifest:
     complete: bool
     episodes: tuple[ManifestEntry, ...]
 
-    def to_json(self) -> str:
-        return json.dumps(
-            {
-                "format": FORMAT,
-                "format_version": FORMAT_VERSION,
-                "s2r_version": self.s2r_version,
-                "seed": self.seed,
-                "tasks": list(self.tasks),
-                "n_per_task": self.n_per_task,
-                "images": self.images,
-                "shard": None
-                if self.shard is None
-                else {"index": self.shard.index, "count": self.shard.count},
-                "complete": self.complete,
-                "counts": {"episodes": len(self.episodes)},
-                "config": self.config,
-                "episodes": [e.__dict__ for e in self.episodes],
-            },
-            indent=1,
-            sort_keys=False,
+    def to_file(self) -> ManifestFile:
+        return ManifestFile.build(
+            MANIFEST,
+            s2r_version=self.s2r_version,
+            seed=self.seed,
+            tasks=self.tasks,
+            n_per_task=self.n_per_task,
+            images=self.images,
+            shard=self.shard,
+            complete=self.complete,
+            counts=ManifestCounts(episodes=len(self.episodes)),
+            config=self.config,
+            episodes=self.episodes,
         )
 
+    def to_json(self) -> str:
+        return self.to_file().to_text()
+
     def write(self, folder: Path) -> None:
-        tmp = folder / (MANIFEST + ".tmp")
-        tmp.write_text(self.to_json())
-        os.replace(tmp, folder / MANIFEST)
+        """Replace ``folder/manifest.json`` atomically (Ctrl-C-safe; a failed write keeps the old)."""
+        self.to_file().write(Path(folder) / MANIFEST)
 
 
 def read_manifest(folder: Path) -> Manifest:
     path = Path(folder) / MANIFEST
     if not path.is_file():
         raise EpisodeFileError(f"{folder}: not an expert set (no {MANIFEST})")
-    try:
-        raw = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EpisodeFileError(f"{path}: not valid JSON ({exc})") from None
-    if not isinstance(raw, dict) or raw.get("format") != FORMAT:
-        raise EpisodeFileError(f"{path}: field 'format' must be {FORMAT!r}")
-    try:
-        shard = raw["shard"]
-        return Manifest(
-            s2r_version=str(raw["s2r_version"]),
-            config=dict(raw["config"]),
-            seed=int(raw["seed"]),
-            tasks=tuple(raw["tasks"]),
-            n_per_task=int(raw["n_per_task"]),
-            images=bool(raw["images"]),
-            shard=None if shard is None else Shard(int(shard["index"]), int(shard["count"])),
-            complete=bool(raw["complete"]),
-            episodes=tuple(ManifestEntry(**e) for e in raw["episodes"]),
-        )
-    except (KeyError, TypeError, ValueError) as exc:
-        raise EpisodeFileError(f"{path}: missing or malformed field ({exc})") from None
+    return ManifestFile.load(path).manifest()
 
 
 @dataclass(frozen=True)

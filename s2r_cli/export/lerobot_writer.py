@@ -18,13 +18,12 @@ extra; a robot-side install may lack them).
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 import shutil
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +32,8 @@ from numpy.typing import NDArray
 
 from s2r_cli.errors import ExportError
 from s2r_cli.export.config import ExportConfig
+from s2r_cli.export.sidecar import SIDECAR_NAME, ExportSidecar
 from s2r_cli.geometry.chunks import ACTION_NAMES
-from s2r_cli.storage.atomic import write_text_atomic
 
 F64 = NDArray[np.float64]
 
@@ -45,8 +44,6 @@ STATE_KEY = "observation.state"
 JOINTS_KEY = "observation.joints"
 ACTION_KEY = "action"
 IMAGE_PREFIX = "observation.images."
-SIDECAR_NAME = "s2r_export.json"
-SIDECAR_FORMAT = "s2r-lerobot-export"
 INSTALL_HINT = "pip install 's2r[lerobot]'"
 
 
@@ -143,50 +140,6 @@ class WriteResult:
     total_frames: int
 
 
-# ----------------------------------------------------------------------------------- sidecar
-
-
-@dataclass
-class _Sidecar:
-    repo_id: str
-    fps: int
-    cameras: dict[str, list[int]]  # name -> [H, W]
-    source: dict[str, Any]
-    config: dict[str, Any]
-    episodes: list[dict[str, Any]] = field(default_factory=list)
-    pending: dict[str, Any] | None = None
-
-    def write(self, out: Path) -> None:
-        data = {"format": SIDECAR_FORMAT, "format_version": 1, **asdict(self)}
-        write_text_atomic(out / SIDECAR_NAME, json.dumps(data, indent=1))
-
-    @classmethod
-    def read(cls, out: Path) -> _Sidecar:
-        path = out / SIDECAR_NAME
-        try:
-            data = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise ExportError(
-                f"{path}: missing; {out} was not written by s2r export-lerobot, cannot resume it"
-            ) from None
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ExportError(f"{path}: not readable JSON ({exc})") from None
-        if not isinstance(data, dict) or data.get("format") != SIDECAR_FORMAT:
-            raise ExportError(f"{path}: expected format {SIDECAR_FORMAT!r}")
-        try:
-            return cls(
-                repo_id=str(data["repo_id"]),
-                fps=int(data["fps"]),
-                cameras={str(k): list(v) for k, v in data["cameras"].items()},
-                source=dict(data.get("source") or {}),
-                config=dict(data.get("config") or {}),
-                episodes=list(data["episodes"]),
-                pending=data.get("pending"),
-            )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ExportError(f"{path}: missing or invalid key ({exc})") from None
-
-
 def exported_source_ids(out: Path) -> frozenset[str]:
     """Source ids already in the export at ``out`` (empty if there is none yet).
 
@@ -197,7 +150,7 @@ def exported_source_ids(out: Path) -> frozenset[str]:
     out = Path(out)
     if not (out / SIDECAR_NAME).exists():
         return frozenset()
-    return frozenset(str(e["source_id"]) for e in _Sidecar.read(out).episodes)
+    return ExportSidecar.read(out).source_ids
 
 
 # ------------------------------------------------------------------------------------ lerobot
@@ -280,15 +233,12 @@ def _resize(frames: NDArray[np.uint8], hw: tuple[int, int]) -> NDArray[np.uint8]
 
 def _open_existing(
     LeRobotDataset: Any, out: Path, repo_id: str, config: ExportConfig
-) -> tuple[Any, _Sidecar]:
-    sidecar = _Sidecar.read(out)
+) -> tuple[Any, ExportSidecar]:
+    sidecar = ExportSidecar.read(out)
     if not (out / "meta" / "info.json").is_file():
         raise ExportError(f"{out}: no meta/info.json, not a LeRobot dataset; cannot resume it")
-    if sidecar.repo_id != repo_id:
-        raise ExportError(
-            f"{out}: exported as repo_id {sidecar.repo_id!r}, not {repo_id!r}; "
-            f"resume with --repo-id {sidecar.repo_id}"
-        )
+    this_run = sidecar.model_copy(update={"repo_id": repo_id})
+    sidecar.check_same(this_run, out, hint=f"resume with --repo-id {sidecar.repo_id}")
     try:
         ds = LeRobotDataset(
             repo_id,
@@ -303,14 +253,14 @@ def _open_existing(
     n_ds, n_sc = ds.meta.total_episodes, len(sidecar.episodes)
     pending = sidecar.pending
     if n_ds == n_sc + 1 and isinstance(pending, dict) and pending.get("episode_index") == n_sc:
-        sidecar.episodes.append(pending)  # saved by LeRobot, crash before the sidecar said so
+        sidecar = sidecar.with_done(pending)  # saved by LeRobot, crash before the sidecar said so
     elif n_ds != n_sc:
         raise ExportError(
             f"{out}: the dataset holds {n_ds} episodes but {SIDECAR_NAME} records {n_sc}; "
             "cannot tell which source episodes are exported"
         )
-    sidecar.pending = None
-    sidecar.write(out)
+    sidecar = sidecar.model_copy(update={"pending": None})
+    sidecar.save(out)
     if config.image_writer_threads:
         ds.start_image_writer(num_processes=0, num_threads=config.image_writer_threads)
     if config.fps is not None and config.fps != ds.fps:
@@ -369,14 +319,14 @@ def write_lerobot(
     iterator = iter(episodes)
     resumed = out.exists()
     ds: Any = None
-    sidecar: _Sidecar | None = None
+    sidecar: ExportSidecar | None = None
     written: list[WrittenEpisode] = []
     created = False
     with _quiet():
         if resumed:
             ds, sidecar = _open_existing(LeRobotDataset, out, repo_id, config)
         try:
-            done = {str(e["source_id"]) for e in sidecar.episodes} if sidecar else set()
+            done = set(sidecar.source_ids) if sidecar else set()
             for ep in iterator:
                 if ep.source_id in done:
                     continue
@@ -397,12 +347,11 @@ def write_lerobot(
                     frames=ep.n_frames,
                     action_rate_hz=ep.action_rate_hz,
                 )
-                sidecar.pending = asdict(entry)
-                sidecar.write(out)
+                sidecar = sidecar.with_pending(asdict(entry))
+                sidecar.save(out)
                 _add_episode(ds, ep, frames)
-                sidecar.episodes.append(asdict(entry))
-                sidecar.pending = None
-                sidecar.write(out)
+                sidecar = sidecar.with_done(asdict(entry))
+                sidecar.save(out)
                 done.add(ep.source_id)
                 written.append(entry)
                 if on_episode is not None:
@@ -438,7 +387,7 @@ def _create(
     config: ExportConfig,
     hw_request: tuple[int, int] | None,
     source: Mapping[str, Any] | None,
-) -> tuple[Any, _Sidecar]:
+) -> tuple[Any, ExportSidecar]:
     fps = config.fps
     if fps is None:
         rate = first.action_rate_hz
@@ -464,19 +413,19 @@ def _create(
         video_backend="pyav",
         vcodec=config.vcodec,
     )
-    sidecar = _Sidecar(
+    sidecar = ExportSidecar(
         repo_id=repo_id,
         fps=int(fps),
-        cameras={cam: list(hw) for cam, hw in cameras.items()},
+        cameras={cam: (int(hw[0]), int(hw[1])) for cam, hw in cameras.items()},
         source=dict(source or {}),
         config=config.model_dump(mode="json"),
     )
-    sidecar.write(out)
+    sidecar.save(out)
     return ds, sidecar
 
 
 def _episode_images(
-    ep: ExportEpisode, sidecar: _Sidecar, hw_request: tuple[int, int] | None
+    ep: ExportEpisode, sidecar: ExportSidecar, hw_request: tuple[int, int] | None
 ) -> dict[str, NDArray[np.uint8]]:
     """The episode's images at the dataset's size (resized only when a size was asked for)."""
     where = f"episode {ep.episode_id} ({ep.source_path})"

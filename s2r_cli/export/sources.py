@@ -25,12 +25,12 @@ import numpy as np
 import yaml
 
 from s2r_cli.errors import BagError, ExportError
+from s2r_cli.experts.expert_set import MANIFEST
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import ExportEpisode
 from s2r_cli.recording import topics as tp
+from s2r_cli.storage.session import INDEX_NAME as SESSION_INDEX
 
-SESSION_MARKER = "session.json"
-EXPERT_MARKER = "manifest.json"
 DEFAULT_CAMERA = "front"
 
 
@@ -65,16 +65,16 @@ def open_source(path: Path, config: ExportConfig | None = None) -> Source:
     """The session or expert set at ``path``; ExportError naming both markers otherwise."""
     config = config or ExportConfig()
     path = Path(path)
-    if (path / SESSION_MARKER).is_file():
+    if (path / SESSION_INDEX).is_file():
         return SessionSource(path, config)
-    if (path / EXPERT_MARKER).is_file() or (
-        path.is_dir() and any((d / EXPERT_MARKER).is_file() for d in path.iterdir() if d.is_dir())
+    if (path / MANIFEST).is_file() or (
+        path.is_dir() and any((d / MANIFEST).is_file() for d in path.iterdir() if d.is_dir())
     ):
         return ExpertSetSource(path, config)
     what = "does not exist" if not path.exists() else "is neither a session nor an expert set"
     raise ExportError(
-        f"{path}: {what}: expected {SESSION_MARKER} (a folder from s2r replay / s2r evaluate) "
-        f"or {EXPERT_MARKER} (a folder from s2r generate-experts --images)"
+        f"{path}: {what}: expected {SESSION_INDEX} (a folder from s2r replay / s2r evaluate) "
+        f"or {MANIFEST} (a folder from s2r generate-experts --images)"
     )
 
 

@@ -58,10 +58,6 @@ TARGET_TOLERANCE_M = 1e-6
 #: bag): anything larger than this means another policy or another expert set.
 CHUNK_TOLERANCE = 1e-9
 
-#: Written next to session.json by ``s2r evaluate`` (docs/FORMATS.md, "Evaluation"); read here
-#: only to name the policy in messages.
-EVALUATION_FILE = "evaluation.json"
-
 ProgressFn = Callable[[int, int, str], None]
 
 
@@ -114,6 +110,10 @@ def target_object(task: str, object_names: tuple[str, ...]) -> int | None:
 
 def _evaluation_policy(session: Session) -> str | None:
     """The policy of an evaluation session (``evaluation.json``), or ``None`` if unreadable."""
+    # written next to session.json by ``s2r evaluate`` (docs/FORMATS.md, "Evaluation"); read
+    # here only to name the policy in messages (imported here: the evaluate engine is heavy)
+    from s2r_cli.evaluate.report import EVALUATION_FILE
+
     try:
         doc = json.loads((session.path / EVALUATION_FILE).read_text(encoding="utf-8"))
     except (OSError, ValueError):

@@ -7,15 +7,11 @@ episode (empty cells where undefined). ``report.md`` embeds the figures and the 
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import math
 from collections.abc import Mapping
-from enum import Enum
 from pathlib import Path
 from typing import Any, NamedTuple
 
-import numpy as np
 import pandas as pd
 
 from s2r_cli import __version__
@@ -33,6 +29,7 @@ from s2r_cli.gap.render import (
 )
 from s2r_cli.gap.report import EpisodeGap, GapReport, PathGap
 from s2r_cli.metrics import PHASES
+from s2r_cli.storage.jsonable import to_jsonable
 
 FORMAT = "s2r-gap-report"
 FORMAT_VERSION = 1
@@ -46,35 +43,6 @@ class ReportFiles(NamedTuple):
     csv: Path
     markdown: Path
     figures: dict[str, Path]
-
-
-def to_jsonable(obj: Any) -> Any:
-    """Plain JSON data from report objects (dataclasses, tuples, numpy); refuses NaN/inf."""
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        return {
-            f.name: to_jsonable(getattr(obj, f.name))
-            for f in dataclasses.fields(obj)
-            if f.metadata.get("json", True)
-        }
-    if isinstance(obj, Enum):
-        return obj.value
-    if isinstance(obj, Mapping):
-        return {str(k): to_jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [to_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return to_jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return to_jsonable(obj.item())
-    if isinstance(obj, float):
-        if not math.isfinite(obj):
-            raise ValueError(f"non-finite value {obj!r} in a gap-report")
-        return obj
-    if obj is None or isinstance(obj, bool | int | str):
-        return obj
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"cannot write {type(obj).__name__} to report.json")
 
 
 def report_dict(report: GapReport) -> dict[str, Any]:

@@ -8,6 +8,7 @@ with one line naming the argument; empty phases and undefined statistics are ``N
 from s2r_cli.metrics.deviation import (
     Projection,
     directed_mean_deviation,
+    point_segment_distance,
     project_onto_polyline,
     symmetric_mean_deviation,
 )
@@ -29,6 +30,7 @@ __all__ = [
     "directed_mean_deviation",
     "discrete_frechet",
     "mean_ci",
+    "point_segment_distance",
     "project_onto_polyline",
     "resample_by_arc_length",
     "split_by_z",

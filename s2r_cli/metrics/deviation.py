@@ -75,6 +75,16 @@ def _point_segment_sq(
     return s, t
 
 
+def point_segment_distance(p: ArrayLike, a: ArrayLike, b: ArrayLike) -> float:
+    """Distance from point ``p`` to the segment ``a -> b`` (any dimension; a zero-length segment
+    is its point): the one point-to-segment distance of s2r, the kernel of
+    :func:`project_onto_polyline`. Inputs are trusted (finite, same length)."""
+    X = np.ascontiguousarray(p, dtype=np.float64).reshape(1, -1)
+    V = np.ascontiguousarray(np.stack([np.asarray(a), np.asarray(b)]), dtype=np.float64)
+    d2, _ = _point_segment_sq(X, 0, V.reshape(2, -1), 0)
+    return float(np.sqrt(d2))
+
+
 @numba.njit(cache=True, nogil=True, boundscheck=False)
 def _project(
     X: NDArray[np.float64], V: NDArray[np.float64], block: int

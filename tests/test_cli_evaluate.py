@@ -204,12 +204,11 @@ def test_lerobot_act_served_and_evaluated_on_sim_through_ws(tmp_path: Path) -> N
     assert "1 trials run now" in result.output
     # loading and the chunk path, not success: the random ACT's chunks reached the executor
     report = json.loads((out / "evaluation.json").read_text())
-    (trial,) = report["trials"]
-    assert trial["status"] in ("success", "failure") and trial["reason"]
+    (trial,) = report["trials"]  # what the loop did; the status and reason are the entry's
     assert trial["infer_ms_median"] is not None and trial["infer_ms_median"] > 0
     assert report["policy_metadata"]["policy"] == "lerobot:act"
     entry = Session.open(out).entry(0)
-    assert entry is not None and entry.finished and entry.bag is not None
+    assert entry is not None and entry.finished and entry.bag is not None and entry.reason
     if trial["chunks"] > 0:
         bag = read_episode_bag(out / entry.bag)
         assert bag.chunks.shape == (trial["chunks"], 8, 8)
@@ -246,3 +245,43 @@ def test_scripted_policy_succeeds_on_the_lab(tmp_path: Path) -> None:
     ds = tmp_path / "dataset"
     exported = run("export-lerobot", str(out), "--out", str(ds), "--repo-id", "local/eval_lab")
     assert exported.exit_code == 0, exported.output
+
+
+def test_failure_reasons_are_whole_at_80_columns(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The reasons of failed trials are printed whole under the table (wrapped, never cut)."""
+    import s2r_cli.cli.commands.evaluate as command
+    from s2r_cli.evaluate.engine import EvaluationSummary
+    from s2r_cli.evaluate.report import EvaluatedTrial, TaskSummary, TrialRecord
+    from s2r_cli.storage.session import EpisodeEntry
+
+    reason = (
+        "chunk 3: action 0 moves 10.00 cm from the previous target, above "
+        "safety.max_step_per_action_m=0.02 (the policy's chunk leaves the envelope)"
+    )
+    entry = EpisodeEntry(
+        episode_id=0, task="push_left_red", instruction="x", bag="bags/episode_000000",
+        status="failure", reason=reason,
+    )  # fmt: skip
+    trial = EvaluatedTrial(entry, TrialRecord(episode_id=0, trial=0, stop="envelope", chunks=3,
+                                              infer_ms_median=12.5))  # fmt: skip
+    per_task = TaskSummary.of("push_left_red", [trial])
+    summary = EvaluationSummary(
+        session=tmp_path, report=tmp_path / "evaluation.json", policy="ws://gpu-box:8000",
+        backend="lab", seed=0, per_task=(per_task,), overall=TaskSummary.of("all", [trial]),
+        results=(trial,), trials=(trial,), skipped=(), pending=(), wall_s=1.0,
+    )  # fmt: skip
+    monkeypatch.setattr(command, "evaluate_policy", lambda *_a, **_k: summary)
+    result = runner.invoke(
+        app,
+        ["evaluate", "--policy", "scripted", "--out", str(tmp_path)],
+        env={"COLUMNS": "80"},
+        catch_exceptions=False,
+    )
+    assert result.exit_code == 0, result.output
+    assert max(len(line) for line in result.output.splitlines()) <= 80
+    text = " ".join(result.output.split())
+    assert f"trial 0 (push_left_red) failure: {reason}" in text, result.output
+    row = next(line for line in result.output.splitlines() if line.startswith("│ push_left_red"))
+    assert "0/1" in row and "3.0" in row and "12.5 ms" in row

@@ -71,7 +71,13 @@ def test_sim_replay_writes_valid_bags_and_resumes(expert_set, tmp_path):
         assert ALL_TOPICS <= set(counts)
         assert counts["/target_pose"] == 64 and counts["/action_chunk"] == 8
         assert counts["/camera/color/image_raw"] >= 64
-    again = replay(expert_set, out, "sim", "0-1")
+    refused = replay(expert_set, out, "sim", "0-1")  # without --resume: one line, nothing run
+    assert refused.exit_code == 1
+    assert (
+        f"error: --out {out}: holds a session (replay, 2 episode(s)); pass --resume to continue "
+        "it, or choose another --out" in " ".join(refused.output.split())
+    )
+    again = replay(expert_set, out, "sim", "0-1", "--resume")
     assert again.exit_code == 0 and "2 skipped (already done)" in again.output
 
 
@@ -164,7 +170,7 @@ def test_lab_replay_records_every_topic_and_resumes(expert_set, tmp_path):
         rate_hz = (len(stamps) - 1) / ((stamps[-1] - stamps[0]) * 1e-9)
         assert rate_hz >= 100
     assert sum(e.status == "success" for e in session.entries.values()) >= 1
-    again = replay(expert_set, out, "lab", "0,2")
+    again = replay(expert_set, out, "lab", "0,2", "--resume")
     assert again.exit_code == 0 and "2 skipped" in again.output
 
 
@@ -218,7 +224,7 @@ def test_sigint_leaves_a_valid_session_that_resumes(expert_set, tmp_path):
         "franky_sim"
         not in subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     )
-    resumed = replay(expert_set, out, "lab", "0-1")
+    resumed = replay(expert_set, out, "lab", "0-1", "--resume")
     assert resumed.exit_code == 0, resumed.output
     final = Session.open(out)
     assert sorted(final.entries) == [0, 1]
@@ -242,3 +248,46 @@ def test_relative_out_folder_stores_session_relative_bags(expert_set, tmp_path, 
     entry = Session.open(Path("runs/rel")).entries[0]
     assert entry.bag == "bags/episode_000000"
     assert bag_topics(Path("runs/rel") / entry.bag)["/target_pose"] == 64
+
+
+LONG_REASON = (
+    "stopped: the lab lost real time (sim/wall 0.41 over the last 2.0 s, below the bound 0.5); "
+    "the next run redoes it"
+)
+
+
+def test_result_table_keeps_every_reason_whole_at_80_columns(expert_set, tmp_path, monkeypatch):
+    """At 80 columns the reasons do not fit beside the figures: they are printed whole under
+    the table (wrapped at word boundaries), never cut to a few characters."""
+    import s2r_cli.cli.commands.replay as command
+    from s2r_cli.rollout.replay import ReplaySummary
+
+    out = tmp_path / "narrow"
+    session = Session.create(
+        out, kind="replay", experts=expert_set, backend="lab", executor="joint", config={}
+    )
+    reasons = {0: "red cube pushed 13.9 cm left", 1: LONG_REASON}
+    for i, reason in reasons.items():
+        status = "success" if i == 0 else "aborted"
+        session.mark(i, status, task="push_left_red", instruction="x", bag=None, reason=reason)
+
+    def fake_replay(*_args, **_kwargs):
+        return ReplaySummary(out, tuple(session.entries.values()), ())
+
+    monkeypatch.setattr(command, "replay_session", fake_replay)
+    for columns in ("80", "200"):
+        result = runner.invoke(
+            app,
+            ["replay", "--experts", str(expert_set), "--out", str(out)],
+            env={"COLUMNS": columns},
+            catch_exceptions=False,
+        )
+        assert result.exit_code == 0, result.output
+        assert max(len(line) for line in result.output.splitlines()) <= int(columns)
+        text = " ".join(result.output.split())
+        for reason in reasons.values():
+            assert reason in text, (columns, result.output)
+        assert "push_left_red" in result.output  # the task is not abbreviated either
+        if columns == "200":  # wide enough: the reasons are a column of the table
+            row = next(line for line in result.output.splitlines() if "red cube" in line)
+            assert row.startswith("│") and "push_left_red" in row

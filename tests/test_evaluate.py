@@ -1,4 +1,4 @@
-"""``s2r_cli.evaluate.engine``: the closed loop on ``sim``, recorded like a replay, and every bad input.
+"""``s2r_cli.evaluate``: the closed loop on ``sim``, recorded like a replay, and every bad input.
 
 The policies under test are the real ones (``scripted``, ``expert``), test policies with a fixed
 bad answer (in-process and behind the real WebSocket server), and a server that is not there.
@@ -18,11 +18,10 @@ import pytest
 
 from s2r_cli.config import Config, load_config
 from s2r_cli.errors import InputError, PolicyConnectionError, PolicyError, SessionError
-from s2r_cli.evaluate.engine import (
-    EVALUATION_FILE,
-    TrialResult,
-    _ScenePlanner,
-    evaluate_policy,
+from s2r_cli.evaluate.engine import EvaluationRequest, evaluate_policy
+from s2r_cli.evaluate.report import EVALUATION_FILE, EvaluatedTrial
+from s2r_cli.evaluate.trials import (
+    ScenePlanner,
     plan_trials,
     sample_trial_scene,
     trial_episode_id,
@@ -55,6 +54,25 @@ def experts(tmp_path_factory: pytest.TempPathFactory, cfg: Config) -> Path:
     summary = generate_expert_set(out, cfg, (LEFT_RED,), 1, seed=0)
     assert [o.success for o in summary.outcomes] == [True]
     return out
+
+
+def evaluate(
+    policy: Any,
+    backend: str,
+    cfg: Config,
+    tasks: str,
+    trials: int,
+    out: Path,
+    seed: int = 0,
+    on_trial: Any = None,
+    **fields: Any,
+) -> Any:
+    """:func:`evaluate_policy` of the request these fields make."""
+    request = EvaluationRequest(
+        policy=policy, backend=backend, config=cfg, out=out, tasks=tasks, trials=trials,
+        seed=seed, **fields,
+    )  # fmt: skip
+    return evaluate_policy(request, on_trial=on_trial)
 
 
 def free_port() -> int:
@@ -117,7 +135,7 @@ def test_trial_ids_are_stable_and_scenes_deterministic_and_feasible(cfg: Config)
     ]
     kin = FR3Kinematics(cfg.robot.tcp_offset_m, cfg.robot.tcp_yaw_rad)
     q = np.asarray(cfg.robot.ready_q_rad)
-    scenes = _ScenePlanner(cfg, Executor(kin, cfg.executor, cfg.safety), kin.fk(q), q)
+    scenes = ScenePlanner(cfg, Executor(kin, cfg.executor, cfg.safety), kin.fk(q), q)
     a = [sample_trial_scene(s, 7, scenes) for s in specs[:2]]
     b = [sample_trial_scene(s, 7, scenes) for s in reversed(specs[:2])][::-1]
     for x, y in zip(a, b, strict=True):  # a trial's scene does not depend on the others
@@ -159,7 +177,7 @@ def test_server_that_does_not_answer_is_named_and_nothing_is_created(
 ) -> None:
     port = free_port()
     with pytest.raises(PolicyConnectionError, match=rf"ws://127\.0\.0\.1:{port} does not answer"):
-        evaluate_policy(f"ws://127.0.0.1:{port}", "sim", cfg, "push_left_red", 1, tmp_path / "run")
+        evaluate(f"ws://127.0.0.1:{port}", "sim", cfg, "push_left_red", 1, tmp_path / "run")
     assert not (tmp_path / "run").exists()
 
 
@@ -167,22 +185,22 @@ def test_folder_that_is_not_a_policy(cfg: Config, tmp_path: Path) -> None:
     (tmp_path / "ckpt").mkdir()
     (tmp_path / "ckpt" / "config.json").write_text("{}")
     with pytest.raises(PolicyError, match="not a LeRobot policy folder, missing model.safetensors"):
-        evaluate_policy(f"lerobot:{tmp_path / 'ckpt'}", "sim", cfg, "all", 1, tmp_path / "run")
+        evaluate(f"lerobot:{tmp_path / 'ckpt'}", "sim", cfg, "all", 1, tmp_path / "run")
     assert not (tmp_path / "run").exists()
 
 
 def test_other_bad_arguments(cfg: Config, tmp_path: Path) -> None:
     with pytest.raises(InputError, match="--policy expert needs --experts"):
-        evaluate_policy("expert", "sim", cfg, "all", 1, tmp_path / "a")
+        evaluate("expert", "sim", cfg, "all", 1, tmp_path / "a")
     with pytest.raises(InputError, match="at least 1 trial"):
-        evaluate_policy("scripted", "sim", cfg, "all", 0, tmp_path / "a")
+        evaluate("scripted", "sim", cfg, "all", 0, tmp_path / "a")
     with pytest.raises(InputError, match="unknown task 'push_up_red'"):
-        evaluate_policy("scripted", "sim", cfg, "push_up_red", 1, tmp_path / "a")
+        evaluate("scripted", "sim", cfg, "push_up_red", 1, tmp_path / "a")
     with pytest.raises(InputError, match="--backend 'mujoco'"):
-        evaluate_policy("scripted", "mujoco", cfg, "all", 1, tmp_path / "a")
+        evaluate("scripted", "mujoco", cfg, "all", 1, tmp_path / "a")
     short = FixedPolicy(moves(0.0, 4), chunk_size=4)
     with pytest.raises(PolicyError, match="chunks of 4 actions.*expert.k_actions=8"):
-        evaluate_policy(short, "sim", cfg, "all", 1, tmp_path / "a")
+        evaluate(short, "sim", cfg, "all", 1, tmp_path / "a")
     assert not (tmp_path / "a").exists()
 
 
@@ -192,12 +210,10 @@ def test_other_bad_arguments(cfg: Config, tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def scripted_run(
     cfg: Config, tmp_path_factory: pytest.TempPathFactory
-) -> tuple[Path, Any, list[TrialResult]]:
+) -> tuple[Path, Any, list[EvaluatedTrial]]:
     out = tmp_path_factory.mktemp("scripted") / "eval_scripted"
-    seen: list[TrialResult] = []
-    summary = evaluate_policy(
-        "scripted", "sim", cfg, "push_left_red", 1, out, 3, on_trial=seen.append
-    )
+    seen: list[EvaluatedTrial] = []
+    summary = evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 3, on_trial=seen.append)
     return out, summary, seen
 
 
@@ -234,15 +250,24 @@ def test_scripted_policy_succeeds_on_sim_recorded_like_a_replay(
     report = json.loads((out / EVALUATION_FILE).read_text())
     assert report["format"] == "s2r-evaluation" and report["policy"] == "scripted"
     assert report["per_task"]["push_left_red"]["successes"] == 1
-    assert report["trials"][0]["chunks"] == r.chunks
+    # only what session.json does not hold: the entry has the status, reason and times
+    assert report["format_version"] == 2 and report["requested_ids"] == [0]
+    assert report["trials"] == [
+        {"episode_id": 0, "trial": 0, "stop": "success", "chunks": r.chunks,
+         "infer_ms_median": r.infer_ms_median}
+    ]  # fmt: skip
+    assert "backend" not in report and "experts" not in report
 
-    # a rerun resumes: nothing left to do, the backend is not even opened
-    again = evaluate_policy("scripted", "sim", cfg, "push_left_red", 1, out, 3)
+    # a rerun needs --resume; then nothing is left to do, the backend is not even opened
+    refused = r"holds a session \(evaluate, 1 episode\(s\)\); pass --resume"
+    with pytest.raises(InputError, match=refused):
+        evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 3)
+    again = evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 3, resume=True)
     assert again.results == () and again.skipped == (0,) and again.overall.successes == 1
     assert again.trials[0].chunks == r.chunks  # details kept from the first run
     # the same folder refuses another experiment
-    with pytest.raises(SessionError, match="seed 3, this run has 4"):
-        evaluate_policy("scripted", "sim", cfg, "push_left_red", 1, out, 4)
+    with pytest.raises(SessionError, match="another evaluation: field seed is 3, this run 4"):
+        evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 4, resume=True)
 
 
 @pytest.mark.slow
@@ -259,8 +284,8 @@ def test_evaluation_session_feeds_export_lerobot(scripted_run: Any, tmp_path: Pa
 def test_expert_policy_reproduces_the_replay(cfg: Config, experts: Path, tmp_path: Path) -> None:
     replay = replay_session(experts, tmp_path / "replay", "sim", cfg, "0", calibrate=False)
     assert [r.status for r in replay.results] == ["success"]
-    summary = evaluate_policy(
-        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts_dir=experts
+    summary = evaluate(
+        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts
     )
     (r,) = summary.results
     assert r.episode_id == 0 and r.status == "success"
@@ -303,7 +328,7 @@ def test_nan_chunk_and_raising_policy_fail_safely(cfg: Config, tmp_path: Path) -
     bad = moves(0.01)
     bad[3, 1] = np.nan
     nan_policy = FixedPolicy(bad)
-    summary = evaluate_policy(nan_policy, "sim", cfg, "push_left_red", 1, tmp_path / "nan")
+    summary = evaluate(nan_policy, "sim", cfg, "push_left_red", 1, tmp_path / "nan")
     (r,) = summary.results
     assert r.status == "failure" and r.stop == "policy" and r.chunks == 0
     assert r.reason == "chunk 0: action 3 field dy is not finite"
@@ -318,7 +343,7 @@ def test_nan_chunk_and_raising_policy_fail_safely(cfg: Config, tmp_path: Path) -
     assert _tcp_travel_m(bag) < 1e-4  # nothing moved
 
     boom = FixedPolicy(error=RuntimeError("CUDA out of memory"))
-    summary = evaluate_policy(boom, "sim", cfg, "push_left_red", 1, tmp_path / "boom")
+    summary = evaluate(boom, "sim", cfg, "push_left_red", 1, tmp_path / "boom")
     (r,) = summary.results
     assert (
         r.status == "failure"
@@ -331,7 +356,7 @@ def test_chunk_outside_the_envelope_through_a_server(cfg: Config, tmp_path: Path
     """Chunk 0 (8 x 1 cm up) runs; chunk 1 asks for a 10 cm step: refused before it moves."""
     policy = FixedPolicy(moves(0.01), moves(0.10))
     with PolicyServer(policy, port=0) as server:
-        summary = evaluate_policy(server.uri, "sim", cfg, "push_left_red", 1, tmp_path / "env")
+        summary = evaluate(server.uri, "sim", cfg, "push_left_red", 1, tmp_path / "env")
     (r,) = summary.results
     assert r.status == "failure" and r.stop == "envelope" and r.chunks == 1
     assert r.reason.startswith("chunk 1: action 0 moves 10.00 cm")
@@ -360,7 +385,7 @@ def test_server_lost_mid_trial_aborts_the_run_for_a_resume(cfg: Config, tmp_path
         with pytest.raises(
             PolicyConnectionError, match=rf"{server.uri} did not reply within 0.2 s"
         ):
-            evaluate_policy(client, "sim", cfg, "push_left_red", 1, out)
+            evaluate(client, "sim", cfg, "push_left_red", 1, out)
         client.close()
     entry = Session.open(out).entry(0)
     assert entry is not None and entry.status == "aborted" and "did not reply" in entry.reason
@@ -376,11 +401,11 @@ def test_lost_server_is_told_from_a_failing_policy_by_its_type(cfg: Config, tmp_
     )
     out = tmp_path / "lost"
     with pytest.raises(PolicyConnectionError, match="ws://x:1 closed the connection"):
-        evaluate_policy(lost, "sim", cfg, "push_left_red", 1, out)
+        evaluate(lost, "sim", cfg, "push_left_red", 1, out)
     entry = Session.open(out).entry(0)
     assert entry is not None and entry.status == "aborted" and "ws://x:1" in entry.reason
     refused = FixedPolicy(error=PolicyError("policy server at ws://x:1: policy failed: boom"))
-    summary = evaluate_policy(refused, "sim", cfg, "push_left_red", 1, tmp_path / "refused")
+    summary = evaluate(refused, "sim", cfg, "push_left_red", 1, tmp_path / "refused")
     (r,) = summary.results
     assert (r.status, r.stop) == ("failure", "policy")
     assert r.reason == "chunk 0: policy server at ws://x:1: policy failed: boom"

@@ -699,13 +699,14 @@ class _RefusedFirstTrial:
 
 def test_trial_stopped_at_chunk_0_is_a_skipped_zero_frame_episode(tmp_path: Path) -> None:
     from s2r_cli.config import load_config
-    from s2r_cli.evaluate.engine import evaluate_policy
+    from s2r_cli.evaluate.engine import EvaluationRequest, evaluate_policy
     from s2r_cli.recording.reader import read_episode_bag
     from s2r_cli.storage.session import Session
 
     cfg = load_config(overrides=["camera.width=64", "camera.height=64"])
     run = tmp_path / "runs" / "eval"
-    summary = evaluate_policy(_RefusedFirstTrial(), "sim", cfg, "push_left_red", 2, run)
+    request = EvaluationRequest(_RefusedFirstTrial(), "sim", cfg, run, "push_left_red", 2)
+    summary = evaluate_policy(request)
     assert [(r.episode_id, r.status, r.chunks) for r in summary.results] == [
         (0, "failure", 0),
         (4, "failure", 1),

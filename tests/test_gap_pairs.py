@@ -13,7 +13,7 @@ import pytest
 from s2r_cli.backends.base import RobotState
 from s2r_cli.config import Config, load_config
 from s2r_cli.errors import InputError, S2RError, SessionError
-from s2r_cli.evaluate.engine import evaluate_policy
+from s2r_cli.evaluate.engine import EvaluationRequest, evaluate_policy
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.experts.generate import generate_expert_set
 from s2r_cli.gap import GapConfig, build_gap_report
@@ -299,7 +299,9 @@ def expert_eval(experts, tmp_path_factory) -> Path:
     """A real ``s2r evaluate --policy expert --backend sim`` of expert episode 0 (push_left_red)."""
     out = tmp_path_factory.mktemp("eval") / "eval_expert"
     summary = evaluate_policy(
-        "expert", "sim", load_config(), "push_left_red", 1, out, 0, experts_dir=experts
+        EvaluationRequest(
+            "expert", "sim", load_config(), out, "push_left_red", 1, 0, experts=experts
+        )
     )
     assert [(r.episode_id, r.status, r.stop) for r in summary.results] == [(0, "success", "budget")]
     return out

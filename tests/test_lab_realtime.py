@@ -38,9 +38,9 @@ def test_placements_depend_on_the_episode_not_on_what_ran_before(expert_set, tmp
     keep = LabServerOptions(abort_on_violation=False)
     monkeypatch.setitem(LabBackend.__init__.__kwdefaults__, "server_options", keep)
     whole, resumed = tmp_path / "whole", tmp_path / "resumed"
-    assert replay(expert_set, whole, "0,1", "--no-calibrate").exit_code == 0
+    assert replay(expert_set, whole, "0,1", "--no-guide").exit_code == 0
     # a run that did episode 1 alone (as a resumed run does after 0 finished elsewhere)
-    result = replay(expert_set, resumed, "1", "--no-calibrate")
+    result = replay(expert_set, resumed, "1", "--no-guide")
     assert result.exit_code == 0, result.output
     a, b = Session.open(whole).entries, Session.open(resumed).entries
     assert a[1].placement_error_m is not None and a[1].placement_error_m > 0
@@ -58,15 +58,17 @@ def test_a_lab_below_real_time_aborts_the_episode_and_the_rerun_redoes_it(
     out = tmp_path / "slow_lab"
     slow = LabServerOptions(realtime_factor=0.4)  # the loop runs at 0.4 of real time
     monkeypatch.setitem(LabBackend.__init__.__kwdefaults__, "server_options", slow)
-    result = replay(expert_set, out, "0", "--no-calibrate")
+    result = replay(expert_set, out, "0", "--no-guide")
     assert result.exit_code == 0, result.output
-    assert "1 episode(s) aborted (0): run the same command again to redo them" in result.output
+    assert (
+        "1 episode(s) aborted (0): run the same command with --resume to redo them" in result.output
+    )
     entry = Session.open(out).entries[0]
     assert entry.status == "aborted" and entry.bag is None
     assert "stopped: the lab lost real time" in entry.reason, entry.reason
     assert not (out / "bags" / "episode_000000").exists()  # no finished bag: never labelled
     monkeypatch.undo()
-    again = replay(expert_set, out, "0", "--no-calibrate")
+    again = replay(expert_set, out, "0", "--no-guide", "--resume")
     assert again.exit_code == 0, again.output
     assert Session.open(out).entries[0].status in ("success", "failure")
 

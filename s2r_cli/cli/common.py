@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
+from rich.console import Console, JustifyMethod
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -15,6 +17,7 @@ from rich.progress import (
     TimeElapsedColumn,
     TimeRemainingColumn,
 )
+from rich.table import Table
 
 from s2r_cli.config import Config, load_config
 
@@ -43,9 +46,24 @@ SetOpt = Annotated[
 SessionResumeOpt = Annotated[
     bool,
     typer.Option(
-        "--resume", help="Accepted for symmetry: a rerun always resumes the session in --out."
+        "--resume",
+        help="Continue the session in --out (finished episodes are skipped, aborted ones "
+        "redone); without it, a session there that lists episodes is refused.",
     ),
 ]
+
+
+def guide_option(default: str) -> Any:
+    """``--guide/--no-guide``, the pointer guide's one name in every command (``default``: what
+    the command does without either, for the help)."""
+    return typer.Option(
+        "--guide/--no-guide",
+        help="Place the objects with the robot as a pointer guide, or directly by the world "
+        f"(default: {default}).",
+        show_default=False,
+    )
+
+
 RobotIpOpt = Annotated[
     str | None, typer.Option("--robot-ip", help="FR3 FCI address (fr3 backend).")
 ]
@@ -97,3 +115,41 @@ class EpisodeProgress:
 
     def on_event(self, msg: str) -> None:
         self.bar.console.print(f"  [dim]{msg}[/]", highlight=False)
+
+
+#: The narrowest reason column a result table keeps; below it, reasons are printed under it.
+REASON_MIN_WIDTH = 20
+
+
+def print_results(
+    title: str,
+    columns: Sequence[tuple[str, JustifyMethod]],
+    rows: Sequence[tuple[Sequence[str], str]],
+    caption: str = "",
+    label: str = "episode",
+) -> None:
+    """A result table whose reasons are always readable in full: ``columns`` (header, justify)
+    and ``rows`` (cells, reason). The reasons are the last column, wrapped, if the terminal
+    leaves it at least :data:`REASON_MIN_WIDTH` characters; else one line each under the table
+    (``label`` and the row's first cell, then the reason)."""
+
+    def table(with_reason: bool) -> Table:
+        t = Table(title=title, title_justify="left", caption=caption or None)
+        t.caption_justify = "left"
+        for name, justify in columns:
+            t.add_column(name, justify=justify, no_wrap=True)
+        if with_reason:
+            t.add_column("reason", min_width=REASON_MIN_WIDTH, overflow="fold")
+        for cells, reason in rows:
+            t.add_row(*cells, *((escape(reason),) if with_reason else ()))
+        return t
+
+    narrow = table(False)
+    spare = console.width - console.measure(narrow).maximum - 3  # "│ " + " " of one more column
+    if spare >= REASON_MIN_WIDTH:
+        console.print(table(True))
+        return
+    console.print(narrow)
+    for cells, reason in rows:
+        if reason:
+            console.print(f"  {label} {cells[0]}: {escape(reason)}", highlight=False)

@@ -2,55 +2,52 @@
 
 calibrate (place the objects where the expert had them) -> go to the expert's initial joints ->
 open-loop replay of its chunks, chained on targets, recorded to one rosbag2 -> success label ->
-save. The whole episode is planned and checked against the safety envelope before the arm
-moves. The session index is rewritten after every episode, so an interrupted run resumes.
+save (:func:`s2r_cli.rollout.episode.record_episode`, the path ``evaluate`` records through too).
+The whole episode is planned and checked against the safety envelope before the arm moves. The
+session index is rewritten after every episode, so an interrupted run resumes (``--resume``).
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from s2r_cli.backends.factory import BackendOptions, open_backend
-from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.config import Config
 from s2r_cli.errors import InputError, S2RError
 from s2r_cli.execution.executor import Executor, Plan, plan_open_loop
 from s2r_cli.experts.episodes import ExpertEpisode
-from s2r_cli.experts.expert_set import ExpertSet, load_expert_set
+from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.recording.writer import EpisodeRecorder
-from s2r_cli.rollout.runner import EpisodeRunner, EventFn, episode_metadata, mark_aborted
-from s2r_cli.storage.session import Session
+from s2r_cli.rollout.episode import (
+    EpisodeSpec,
+    Label,
+    SessionKey,
+    open_session,
+    record_episode,
+)
+from s2r_cli.rollout.runner import EpisodeRunner, EventFn
+from s2r_cli.storage.session import EpisodeEntry
 
 __all__ = [
-    "EpisodeResult",
     "EpisodeRunner",
     "ReplaySummary",
+    "operator_seed",
     "parse_episode_spec",
     "replay_session",
 ]
 
 
 @dataclass(frozen=True)
-class EpisodeResult:
-    episode_id: int
-    task: str
-    status: str  # success / failure / aborted / skipped
-    reason: str
-    duration_s: float
-    motion_s: float
-    placement_error_m: float | None
-
-
-@dataclass(frozen=True)
 class ReplaySummary:
+    """``results``: the session entries of the episodes run now; ``skipped``: ids already done."""
+
     session: Path
-    results: tuple[EpisodeResult, ...]
+    results: tuple[EpisodeEntry, ...]
     skipped: tuple[int, ...]
 
 
@@ -92,13 +89,18 @@ def replay_session(
     backend_name: str,
     config: Config,
     episodes: str | None = None,
+    *,
     calibrate: bool = True,
     dry_run: bool = False,
+    resume: bool = False,
     options: BackendOptions | None = None,
     on_event: EventFn | None = None,
-    on_episode: Callable[[EpisodeResult], None] | None = None,
+    on_episode: Callable[[EpisodeEntry], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
 ) -> ReplaySummary:
+    """Replay ``episodes`` of the expert set into the session ``out``. ``calibrate``: place the
+    objects with the pointer guide (``--guide``); ``resume``: continue the session in ``out``
+    (without it, one that already lists episodes is refused)."""
     experts = load_expert_set(experts_dir)
     ids = parse_episode_spec(episodes, experts.episode_ids)
     kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
@@ -118,113 +120,53 @@ def replay_session(
                 f"{sum(a.gripper_change for a in plan.actions)} gripper changes: within the envelope"
             )
         return ReplaySummary(out, (), ())
-    session = Session.create(
-        out,
-        kind="replay",
-        experts=experts.root,
-        backend=backend_name,
-        executor=config.executor.kind,
-        config=config.model_dump(mode="json"),
+    key = SessionKey(
+        "replay", experts.root, backend_name, config.executor.kind, config.model_dump(mode="json")
     )
+    session = open_session(out, resume, key)
     todo = session.pending(ids)
     skipped = tuple(i for i in ids if i not in todo)
     if on_start is not None:
         on_start(len(ids), len(skipped))
-    results: list[EpisodeResult] = []
+    results: list[EpisodeEntry] = []
     if not todo:
         return ReplaySummary(out, (), skipped)
     backend = open_backend(backend_name, config, options)
     try:
         runner = EpisodeRunner(backend, config, on_event)
         for i in todo:
-            result = _replay_one(
-                runner, session, experts, loaded[i], plans[i], backend_name, calibrate
+            ep = loaded[i]
+            spec = EpisodeSpec(
+                episode_id=i,
+                task=ep.task,
+                instruction=ep.instruction,
+                object_poses=dict(zip(ep.object_names, ep.init_object_poses, strict=True)),
+                q_start_rad=np.asarray(ep.init_q_rad, dtype=np.float64),
+                T_base_start=np.asarray(ep.init_T_base_tcp, dtype=np.float64),
+                operator_seed=operator_seed(config.lab.seed, i),
+                guide=calibrate,
+                backend=backend_name,
+                experts=experts.root,
+                expert_seed=ep.seed,
+                start_label="the expert's initial configuration",
             )
-            results.append(result)
+            entry = record_episode(runner, session, spec, _open_loop(runner, ep, plans[i])).entry
+            results.append(entry)
             if on_episode is not None:
-                on_episode(result)
+                on_episode(entry)
     finally:
         backend.close()
     return ReplaySummary(out, tuple(results), skipped)
 
 
-def _replay_one(
-    runner: EpisodeRunner,
-    session: Session,
-    experts: ExpertSet,
-    ep: ExpertEpisode,
-    plan: Plan,
-    backend_name: str,
-    calibrate: bool,
-) -> EpisodeResult:
-    t_unix, t_wall = time.time(), time.perf_counter()
-    driver, world = runner.backend.driver, runner.backend.world
-    runner.begin_episode(operator_seed(runner.config.lab.seed, ep.episode_id))
-    try:
-        scene = runner.prepare(ep, calibrate)
-        initial = world.object_poses() or {
-            n: T for n, T in zip(ep.object_names, ep.init_object_poses, strict=True)
-        }
-        bag = session.prepare_bag(ep.episode_id)
-        meta = episode_metadata(
-            episode_id=ep.episode_id,
-            task=ep.task,
-            instruction=ep.instruction,
-            experts=experts.root,
-            expert_seed=ep.seed,
-            backend=backend_name,
-            config=runner.config,
-            init_T_base_tcp=ep.init_T_base_tcp,
-            init_q_rad=ep.init_q_rad,
-            calibration=scene.calibration,
-        )
-        recorder = EpisodeRecorder(
-            bag, meta, t_start_s=driver.now_s(), object_names=world.object_names
-        )
-        with recorder:
-            motion_s = runner.execute(ep, plan, recorder)
-            realtime = runner.end_episode()
-            success, reason = world.label_success(ep.task, initial)
-    except KeyboardInterrupt:
-        mark_aborted(
-            session,
-            ep.episode_id,
-            ep.task,
-            ep.instruction,
-            driver,
-            "interrupted (Ctrl-C)",
-            t_unix,
-            t_wall,
-        )
-        raise
-    except RealtimeViolation as exc:  # the lab stopped the motion, like a real FR3's reflex
-        mark_aborted(
-            session, ep.episode_id, ep.task, ep.instruction, driver, str(exc), t_unix, t_wall
-        )
-        runner.say(f"episode {ep.episode_id}: aborted ({exc}); the next run redoes it")
-        duration = time.perf_counter() - t_wall
-        return EpisodeResult(ep.episode_id, ep.task, "aborted", str(exc), duration, 0.0, None)
-    except S2RError as exc:
-        mark_aborted(
-            session, ep.episode_id, ep.task, ep.instruction, driver, str(exc), t_unix, t_wall
-        )
-        raise
-    status = "success" if success else "failure"
-    err = scene.placement_error_m
-    duration = time.perf_counter() - t_wall
-    session.mark(
-        ep.episode_id,
-        status,  # type: ignore[arg-type]
-        task=ep.task,
-        instruction=ep.instruction,
-        t_start_unix=t_unix,
-        bag=recorder.result_path,
-        reason=reason,
-        duration_s=duration,
-        motion_s=motion_s,
-        calibration=None if scene.calibration is None else scene.calibration.to_json(),
-        placement_error_m=err,
-        realtime=None if realtime is None else realtime.to_json(),
-    )
-    runner.say(f"episode {ep.episode_id}: {status} ({reason})")
-    return EpisodeResult(ep.episode_id, ep.task, status, reason, duration, motion_s, err)
+def _open_loop(
+    runner: EpisodeRunner, ep: ExpertEpisode, plan: Plan
+) -> Callable[[EpisodeRecorder, Mapping[str, np.ndarray]], Label]:
+    """The open-loop replay of ``plan``, then the world's success label."""
+
+    def run(recorder: EpisodeRecorder, initial: Mapping[str, np.ndarray]) -> Label:
+        motion_s = runner.execute(ep, plan, recorder)
+        success, reason = runner.backend.world.label_success(ep.task, dict(initial))
+        return Label("success" if success else "failure", reason, motion_s)
+
+    return run

@@ -9,17 +9,17 @@ once:
   pointer guide, go to the start configuration);
 * :func:`episode_metadata` — the ``/s2r/episode`` metadata (the same keys for both);
 * :class:`EpisodeTape` — what every executed action, every observation and the episode end
-  leave in the bag (frames rendered off the motion loop);
-* :func:`mark_aborted` — stop the arm and mark an interrupted episode for a rerun.
+  leave in the bag (frames rendered off the motion loop).
 
-The open-loop replay itself (one plan for the whole episode) is :meth:`EpisodeRunner.execute`;
-the closed loop (one plan per chunk, from the measured pose) is :mod:`s2r_cli.evaluate.engine`.
+The recorded episode around them (bag, entry, interruptions) is
+:func:`s2r_cli.rollout.episode.record_episode`. The open-loop replay itself (one plan for the
+whole episode) is :meth:`EpisodeRunner.execute`; the closed loop (one plan per chunk, from the
+measured pose) is :mod:`s2r_cli.evaluate.closed_loop`.
 """
 
 from __future__ import annotations
 
 import contextlib
-import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r_cli.backends.base import RobotDriver, RobotState
+from s2r_cli.backends.base import RobotState
 from s2r_cli.backends.factory import Backend
 from s2r_cli.backends.realtime import RealtimeFigures, RealtimeViolation
 from s2r_cli.config import Config
@@ -44,7 +44,6 @@ from s2r_cli.rollout.calibrate import (
     PlacementTargets,
     calibrate_scene,
 )
-from s2r_cli.storage.session import Session
 
 F64 = NDArray[np.float64]
 EventFn = Callable[[str], None]
@@ -152,13 +151,13 @@ class EpisodeRunner:
         move_to_joints(driver, self.kin, np.asarray(q_start_rad, dtype=np.float64))
         return SceneSetup(result, guide)
 
-    def prepare(self, ep: ExpertEpisode, calibrate: bool) -> SceneSetup:
+    def prepare(self, ep: ExpertEpisode, guide: bool) -> SceneSetup:
         """The scene of expert episode ``ep`` (objects where its simulation had them, pointed at
         with its initial TCP orientation), the arm at its initial joints."""
         return self.set_scene(
             dict(zip(ep.object_names, ep.init_object_poses, strict=True)),
             ep.init_q_rad,
-            calibrate,
+            guide,
             ep.init_T_base_tcp[3:],
             "the expert's initial configuration",
         )
@@ -310,21 +309,3 @@ class EpisodeTape:
             return
         with contextlib.suppress(Exception):  # the exception in flight is the one to report
             self.close()
-
-
-def mark_aborted(
-    session: Session,
-    episode_id: int,
-    task: str,
-    instruction: str,
-    driver: RobotDriver,
-    reason: str,
-    t_unix: float,
-    t_wall: float,
-) -> None:
-    """Stop the arm and mark the episode aborted (it is redone on the next run)."""
-    driver.stop()
-    session.mark(
-        episode_id, "aborted", task=task, instruction=instruction, bag=None, reason=reason,
-        t_start_unix=t_unix, duration_s=time.perf_counter() - t_wall,
-    )  # fmt: skip

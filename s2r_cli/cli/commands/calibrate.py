@@ -44,7 +44,7 @@ def calibrate(
     bk = open_backend(backend, cfg, BackendOptions(robot_ip, camera))
     try:
         runner = EpisodeRunner(bk, cfg, lambda m: console.print(f"  {m}"))
-        result = runner.prepare(ep, calibrate=True).placements
+        result = runner.prepare(ep, guide=True).placements
     finally:
         bk.close()
     table = Table(title="placements", title_justify="left")

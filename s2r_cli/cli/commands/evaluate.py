@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from s2r_cli.backends.factory import BackendOptions
@@ -19,9 +20,11 @@ from s2r_cli.cli.common import (
     SetOpt,
     build_config,
     console,
+    guide_option,
     progress,
 )
-from s2r_cli.evaluate.engine import EvaluationSummary, TaskSummary, evaluate_policy
+from s2r_cli.evaluate.engine import EvaluationRequest, EvaluationSummary, evaluate_policy
+from s2r_cli.evaluate.report import TaskSummary
 from s2r_cli.policy.protocol import API_KEY_ENV
 
 
@@ -66,14 +69,7 @@ def evaluate(
             show_default=False,
         ),
     ] = None,
-    guide: Annotated[
-        bool | None,
-        typer.Option(
-            "--guide/--no-guide",
-            help="Place the cubes with the pointer guide (default: on fr3 only).",
-            show_default=False,
-        ),
-    ] = None,
+    guide: Annotated[bool | None, guide_option("guide on fr3 only")] = None,
     device: Annotated[
         str | None,
         typer.Option(help="torch device of a lerobot: policy (cpu, cuda).", show_default=False),
@@ -102,7 +98,7 @@ def evaluate(
     or until success. A NaN chunk, a policy error or a target outside the envelope stops the
     trial before anything moves and records it as a failure with the reason. Writes one bag per
     trial, session.json (kind evaluate) and evaluation.json (success rates, Wilson 95 % CI);
-    rerunning the same command resumes.
+    rerunning with --resume continues the session (finished trials skipped, aborted redone).
 
     Examples:
 
@@ -116,17 +112,32 @@ def evaluate(
 
       s2r evaluate --policy expert --experts experts --backend sim --out runs/eval_expert
     """
-    del resume
-    cfg = build_config(config, set_)
+    request = EvaluationRequest(
+        policy=policy,
+        backend=backend,
+        config=build_config(config, set_),
+        out=out,
+        tasks=tasks,
+        trials=trials,
+        seed=seed,
+        experts=experts,
+        options=BackendOptions(robot_ip, camera),
+        stop_on_success=stop_on_success,
+        guide=guide,
+        device=device,
+        api_key=api_key or None,
+        resume=resume,
+    )
     with progress() as bar:
         shown = EpisodeProgress(bar, "evaluate")
         summary = evaluate_policy(
-            policy, backend, cfg, tasks, trials, out, seed, BackendOptions(robot_ip, camera),
-            experts, shown.on_event, lambda r: shown.on_result(r.episode_id, r.status, f"trial {r.task}"),
-            shown.on_start,
-            stop_on_success=stop_on_success, guide=guide, device=device, api_key=api_key or None,
-        )  # fmt: skip
+            request,
+            on_event=shown.on_event,
+            on_trial=lambda r: shown.on_result(r.episode_id, r.status, f"trial {r.task}"),
+            on_start=shown.on_start,
+        )
     console.print(_summary_table(summary))
+    _print_failures(summary)
     console.print(
         f"session: [bold]{summary.session}[/] · report: {summary.report} ({summary.wall_s:.1f} s)",
         highlight=False,
@@ -134,7 +145,8 @@ def evaluate(
     if summary.pending:
         console.print(
             f"[yellow]{len(summary.pending)} trial(s) aborted "
-            f"({', '.join(map(str, summary.pending))}): run the same command again to redo them[/]"
+            f"({', '.join(map(str, summary.pending))}): run the same command with --resume to "
+            "redo them[/]"
         )
 
 
@@ -155,8 +167,8 @@ def _summary_table(summary: EvaluationSummary) -> Table:
         table.add_column(col, justify="right", no_wrap=True)
     for s in (*summary.per_task, summary.overall):
         rows = [r for r in summary.trials if s.task in ("all", r.task)]
-        chunks = [r.chunks for r in rows if r.stop != "unknown"]
-        motion = [r.motion_s for r in rows if r.motion_s is not None]
+        chunks = [r.chunks for r in rows if r.chunks is not None]
+        motion = [r.entry.motion_s for r in rows if r.entry.motion_s is not None]
         infer = [r.infer_ms_median for r in rows if r.infer_ms_median is not None]
         rate, ci = _rate(s)
         style = "bold" if s.task == "all" else ""
@@ -169,16 +181,21 @@ def _summary_table(summary: EvaluationSummary) -> Table:
             f"{statistics.mean(motion):.1f} s" if motion else "-",
             f"{statistics.median(infer):.1f} ms" if infer else "-",
         )
-    failures = [r for r in summary.results if r.status != "success"]
-    notes = [
+    table.caption = (
         f"{len(summary.results)} trials run now, {len(summary.skipped)} skipped (already done)"
-    ]
-    if summary.pending:
-        notes.append(f"{len(summary.pending)} still pending (rerun to resume)")
-    for r in failures[:5]:
-        notes.append(f"trial {r.episode_id} ({r.task}): {r.reason}")
-    if len(failures) > 5:
-        notes.append(f"... {len(failures) - 5} more failures in the report")
-    table.caption = "\n".join(notes)
+        + (f"; {len(summary.pending)} still pending" if summary.pending else "")
+    )
     table.caption_justify = "left"
     return table
+
+
+def _print_failures(summary: EvaluationSummary, most: int = 5) -> None:
+    """The reasons of this run's trials that did not succeed, whole (wrapped, never cut), under
+    the table."""
+    failures = [r for r in summary.results if r.status != "success"]
+    for r in failures[:most]:
+        console.print(
+            f"  trial {r.episode_id} ({r.task}) {r.status}: {escape(r.reason)}", highlight=False
+        )
+    if len(failures) > most:
+        console.print(f"  ... {len(failures) - most} more in {summary.session}/session.json")

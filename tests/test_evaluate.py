@@ -409,3 +409,25 @@ def test_lost_server_is_told_from_a_failing_policy_by_its_type(cfg: Config, tmp_
     (r,) = summary.results
     assert (r.status, r.stop) == ("failure", "policy")
     assert r.reason == "chunk 0: policy server at ws://x:1: policy failed: boom"
+
+
+def test_a_broken_evaluation_file_is_one_line_naming_every_bad_field(
+    cfg: Config, tmp_path: Path
+) -> None:
+    """``evaluation.json`` is read before the backend opens: every problem in one line."""
+    out = tmp_path / "run"
+    Session.create(
+        out, kind="evaluate", experts=None, backend="sim", executor=cfg.executor.kind,
+        config=cfg.model_dump(mode="json"),
+    )  # fmt: skip
+    doc = {"format": "s2r-evaluation", "format_version": 2, "policy": "scripted", "seed": "0"}
+    (out / EVALUATION_FILE).write_text(json.dumps(doc))
+    with pytest.raises(SessionError) as exc:
+        evaluate("scripted", "sim", cfg, "push_left_red", 1, out, resume=True)
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith(f"{out / EVALUATION_FILE}: ")
+    assert "seed '0'" in msg and "scenes: missing" in msg and "requested_ids: missing" in msg
+    doc["format_version"] = 1  # an evaluation written before session.json held the reasons
+    (out / EVALUATION_FILE).write_text(json.dumps(doc))
+    with pytest.raises(SessionError, match="field 'format_version' is 1 .* reads 2"):
+        evaluate("scripted", "sim", cfg, "push_left_red", 1, out, resume=True)

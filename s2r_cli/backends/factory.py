@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
-import numpy as np
-
-from s2r_cli.backends.base import Camera, RobotDriver, World
+from s2r_cli.backends.base import F64, Camera, RobotDriver, World
 from s2r_cli.backends.realtime import RealtimeAccount
 from s2r_cli.config import Config
 from s2r_cli.errors import InputError, choices
 from s2r_cli.tasks import judge_success, task_by_name
+
+if TYPE_CHECKING:  # the sim package imports PyBullet; the alias is only a type
+    from s2r_cli.backends.sim.world import SuccessFn
 
 BACKENDS: tuple[str, ...] = ("sim", "lab", "fr3")
 
@@ -43,12 +44,10 @@ class BackendOptions:
     camera: str | None = None
 
 
-def success_fn(config: Config):  # type: ignore[no-untyped-def]
+def success_fn(config: Config) -> SuccessFn:
     """The automatic success label of simulated worlds (the task rule of :mod:`s2r_cli.tasks`)."""
 
-    def label(
-        task: str, initial: dict[str, np.ndarray], final: dict[str, np.ndarray]
-    ) -> tuple[bool, str]:
+    def label(task: str, initial: dict[str, F64], final: dict[str, F64]) -> tuple[bool, str]:
         verdict = judge_success(task_by_name(task), initial, final, config.tasks, config.scene)
         return verdict.success, verdict.reason
 

@@ -12,20 +12,21 @@ Two size limits: a request above ``max_message_bytes`` is read and answered with
 above the transport limit (twice that) is not even read: the connection is closed with code 1009
 (message too big), the server keeps serving the other connections and new ones.
 
-**Who may connect.** Binds 127.0.0.1 unless told otherwise. Any other address than a loopback one
-(``127.0.0.0/8``, ``::1``, ``localhost``; a host name is not resolved, so it counts as
-non-loopback) is refused without an API key (:class:`ExposedServerError`, before any socket
-opens). With a key, every WebSocket handshake must carry openpi's header ``Authorization: Api-Key
-<key>``: a missing one is answered with HTTP 401, a wrong one with 403, before anything of the
-connection is decoded (keys compared with :func:`hmac.compare_digest`). ``GET /healthz`` answers
-``OK`` without a key (as openpi's server; it tells nothing but that the server is up). The key is
-never logged (nor is the websockets library's debug log of the request headers emitted).
+**Who may connect** (:mod:`s2r_cli.policy.server_auth`). Binds 127.0.0.1 unless told otherwise. Any
+other address than a loopback one (``127.0.0.0/8``, ``::1``, ``localhost``; a host name is not
+resolved, so it counts as non-loopback) is refused without an API key (:class:`ExposedServerError`,
+before any socket opens). With a key, every WebSocket handshake must carry openpi's header
+``Authorization: Api-Key <key>``: a missing one is answered with HTTP 401, a wrong one with 403,
+before anything of the connection is decoded (keys compared with :func:`hmac.compare_digest`).
+``GET /healthz`` answers ``OK`` without a key (as openpi's server; it tells nothing but that the
+server is up). The key is never logged (nor is the websockets library's debug log of the request
+headers emitted).
 
-**Episodes without reset.** s2r's client sends a reset control message with the episode context
-at the start of every trial; openpi's client never does. For a connection that has not sent one,
-the server starts an episode by itself — ``policy.reset(EpisodeContext.from_prompt(prompt))``, the
-task from the request's ``prompt`` (one of the tasks' instructions; another prompt gets an error
-listing them) — before a request that
+**Episodes without reset** (:mod:`s2r_cli.policy.implicit_episodes`). s2r's client sends a reset
+control message with the episode context at the start of every trial; openpi's client never does.
+For a connection that has not sent one, the server starts an episode by itself —
+``policy.reset(EpisodeContext.from_prompt(prompt))``, the task from the request's ``prompt`` (one
+of the tasks' instructions; another prompt gets an error listing them) — before a request that
 
 1. is the connection's first, or comes after the policy served another connection (one policy
    holds one episode);
@@ -42,26 +43,48 @@ Once a connection sends a reset, the server leaves its episodes to it.
 
 from __future__ import annotations
 
-import hmac
-import http
-import ipaddress
 import logging
 import threading
 import time
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
 from websockets.exceptions import ConnectionClosed
-from websockets.http11 import Request, Response
 from websockets.sync.server import Server, ServerConnection, serve
 
-from s2r_cli.errors import InputError, PolicyError
+from s2r_cli.errors import PolicyError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext, Policy
+from s2r_cli.policy.implicit_episodes import (
+    OBJECT_MOVED_M,
+    REACH_M,
+    EpisodeTracker,
+    scene_change,
+)
+from s2r_cli.policy.server_auth import (
+    ExposedServerError,
+    Handshake,
+    check_exposure,
+    handshake,
+    is_loopback,
+)
 from s2r_cli.policy.spec import PolicyResources, make_policy
+
+__all__ = [
+    "DEFAULT_HOST",
+    "DEFAULT_PORT",
+    "OBJECT_MOVED_M",
+    "REACH_M",
+    "EpisodeTracker",
+    "ExposedServerError",
+    "Handshake",
+    "PolicyServer",
+    "check_exposure",
+    "is_loopback",
+    "scene_change",
+    "serve_policy",
+]
 
 log = logging.getLogger(__name__)
 #: The websockets library's log for the server: its DEBUG records show request headers, the API
@@ -71,152 +94,6 @@ _ws_log.setLevel(logging.INFO)
 
 DEFAULT_HOST = "127.0.0.1"
 DEFAULT_PORT = 8000
-
-
-#: An object that moved less than this between two requests did not move (noise, settling).
-OBJECT_MOVED_M = 0.02
-#: The hand moves an object only when its TCP passes within this distance of it.
-REACH_M = 0.10
-
-
-class ExposedServerError(InputError):
-    """A server on a non-loopback address was asked for without an API key."""
-
-
-def is_loopback(host: str) -> bool:
-    """Whether ``host`` is a loopback address (``127.0.0.0/8``, ``::1``) or ``localhost``.
-
-    Host names other than ``localhost`` are not resolved: they count as non-loopback.
-    """
-    if host.strip().lower() == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip().strip("[]")).is_loopback
-    except ValueError:
-        return False
-
-
-def check_exposure(host: str, api_key: str | None) -> None:
-    """Refuse to serve on a non-loopback ``host`` without an API key (nothing is bound here)."""
-    if api_key is None and not is_loopback(host):
-        raise ExposedServerError(
-            f"--host {host!r} is not a loopback address: serving beyond this machine needs an "
-            f"API key (--api-key or {protocol.API_KEY_ENV}); expected 127.0.0.1, ::1 or localhost "
-            "without one"
-        )
-
-
-Handshake = Callable[[ServerConnection, Request], Response | None]
-
-
-def _auth_problem(values: Sequence[str], expected: bytes) -> tuple[http.HTTPStatus, str] | None:
-    """Why the ``Authorization`` header values do not carry the key (``None``: they do)."""
-    if not values:
-        return (
-            http.HTTPStatus.UNAUTHORIZED,
-            f"missing API key: send the header '{protocol.AUTH_HEADER}: {protocol.AUTH_SCHEME} <key>'",
-        )
-    if len(values) > 1:
-        return http.HTTPStatus.UNAUTHORIZED, f"{len(values)} Authorization headers, expected one"
-    scheme, _, given = values[0].strip().partition(" ")
-    if scheme.lower() != protocol.AUTH_SCHEME.lower():
-        return (
-            http.HTTPStatus.UNAUTHORIZED,
-            f"Authorization scheme {scheme[:20]!r} is not supported; expected "
-            f"'{protocol.AUTH_SCHEME} <key>'",
-        )
-    if not hmac.compare_digest(given.strip().encode("utf-8", "replace"), expected):
-        return http.HTTPStatus.FORBIDDEN, "wrong API key"
-    return None
-
-
-def _handshake(api_key: str | None) -> Handshake:
-    """``process_request``: the health check, then (with a key) the key check."""
-    expected = None if api_key is None else api_key.encode("ascii")
-
-    def process_request(connection: ServerConnection, request: Request) -> Response | None:
-        if request.path == "/healthz":
-            return connection.respond(http.HTTPStatus.OK, "OK\n")
-        if expected is None:
-            return None
-        problem = _auth_problem(request.headers.get_all(protocol.AUTH_HEADER), expected)
-        if problem is None:
-            return None
-        status, reason = problem
-        log.warning("refused connection from %s: %s", connection.remote_address, reason)
-        response = connection.respond(status, reason + "\n")
-        if status == http.HTTPStatus.UNAUTHORIZED:
-            response.headers["WWW-Authenticate"] = protocol.AUTH_SCHEME
-        return response
-
-    return process_request
-
-
-# --- episodes of clients that never send reset ---------------------------------------------------
-
-
-def _distance_to_segment(
-    p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
-) -> float:
-    ab = b - a
-    s = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + s * ab)))
-
-
-def scene_change(
-    tcp_before: NDArray[np.float64],
-    poses_before: Mapping[str, NDArray[np.float64]],
-    tcp_now: NDArray[np.float64],
-    poses_now: Mapping[str, NDArray[np.float64]],
-) -> str | None:
-    """Why the world of the current request is not the previous request's continued (``None``:
-    it is). Positions in metres, base frame; poses ``(7,)``, TCP positions ``(3,)``."""
-    if set(poses_before) != set(poses_now):
-        return f"the objects changed from {sorted(poses_before)} to {sorted(poses_now)}"
-    for name in sorted(poses_now):
-        before, now = poses_before[name][:3], poses_now[name][:3]
-        moved = float(np.linalg.norm(now - before))
-        if moved <= OBJECT_MOVED_M:
-            continue
-        reach = min(
-            _distance_to_segment(before, tcp_before, tcp_now),
-            _distance_to_segment(now, tcp_before, tcp_now),
-        )
-        if reach > REACH_M:
-            return (
-                f"object {name!r} moved {moved * 100:.1f} cm while the hand stayed "
-                f"{reach * 100:.1f} cm away"
-            )
-    return None
-
-
-class EpisodeTracker:
-    """One connection's episode, as the server sees it (see the module docstring)."""
-
-    def __init__(self) -> None:
-        self.explicit = False  # the client sent a reset: it manages its episodes
-        self._last: tuple[str, NDArray[np.float64], dict[str, NDArray[np.float64]]] | None = None
-
-    def new_episode(self, obs: Mapping[str, Any], *, policy_elsewhere: bool) -> str | None:
-        """Why the checked observation ``obs`` starts a new episode (``None``: it does not)."""
-        if self.explicit:
-            return None
-        if self._last is None:
-            return "first request of the connection"
-        if policy_elsewhere:
-            return "the policy served another connection since the last request"
-        prompt, tcp, poses = self._last
-        if obs[protocol.PROMPT_KEY] != prompt:
-            return f"the prompt changed from {prompt!r}"
-        return scene_change(tcp, poses, _tcp(obs), protocol.object_poses_of(obs))
-
-    def seen(self, obs: Mapping[str, Any]) -> None:
-        """Record ``obs`` as the latest request of the current episode."""
-        self._last = (obs[protocol.PROMPT_KEY], _tcp(obs), protocol.object_poses_of(obs))
-
-
-def _tcp(obs: Mapping[str, Any]) -> NDArray[np.float64]:
-    return np.asarray(obs[protocol.STATE_KEY][:3], dtype=np.float64)
 
 
 class PolicyServer:
@@ -270,7 +147,7 @@ class PolicyServer:
                 self._requested_port,
                 max_size=2 * self._max_bytes,
                 compression=None,
-                process_request=_handshake(self._api_key),
+                process_request=handshake(self._api_key),
                 logger=_ws_log,
             )
         except OSError as exc:

@@ -11,25 +11,14 @@ serialisation anyway (measured: ~100 us per call instead of a few). It drains th
 ``time.sleep(0)`` costs ~90 us of timer slack here). The same thread is the only one touching
 the rosbags ``Writer``, which is not thread-safe.
 
-Why a temporary folder: the bag is written under ``<bags>/.<name>.partial-<pid>/<name>/``
-(hidden; the inner folder already has the final name so the ``.mcap`` file inside is
-``<name>.mcap``) and renamed to ``<bags>/<name>`` only by a clean :meth:`~EpisodeRecorder.close`.
-Hence the final path holds a complete bag or nothing:
-
-* clean close -> ``<bags>/<name>`` (and a previous ``<name>.aborted`` of the same episode is
-  removed: the folder then matches the session index);
-* abort (an exception or Ctrl-C in the ``with`` block, or :meth:`~EpisodeRecorder.abort`) -> the
-  bag is closed cleanly, marked ``s2r.recording: aborted`` in ``metadata.yaml`` and kept at
-  ``<bags>/<name>.aborted`` (replacing an older one) for inspection; if the bag itself failed
-  (disk full) it is discarded;
-* hard crash (SIGKILL, power loss) -> only the hidden partial folder remains; the next
-  recorder for the same episode deletes it once its process is gone.
+Why a temporary folder, and what an abort or a crash leaves: :mod:`s2r_cli.recording.partial_bag`
+(the final path holds a complete bag or nothing). The metadata message:
+:mod:`s2r_cli.recording.episode_metadata`.
 """
 
 from __future__ import annotations
 
 import collections
-import contextlib
 import json
 import os
 import shutil
@@ -42,31 +31,26 @@ from typing import Any, Literal, Self
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from rosbags.interfaces import Connection
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.errors import WriterError
 
-from s2r_cli import __version__
 from s2r_cli.backends.base import RobotState
 from s2r_cli.errors import BagError
 from s2r_cli.recording import topics as tp
-from s2r_cli.recording.cdr import CdrEncoder, stamp_ns, typestore
-from s2r_cli.recording.paths import PARTIAL_MARK, aborted_path, partial_root
-from s2r_cli.storage.atomic import deferred_sigint, fsync_dir
-from s2r_cli.storage.jsonable import json_default
-
-#: Keys the caller's episode metadata must contain (values may be ``None`` where unknown).
-REQUIRED_METADATA_KEYS = (
-    "episode_id",
-    "task",
-    "instruction",
-    "experts",
-    "calibration",
-    "backend",
-    "executor",
-    "config",
+from s2r_cli.recording.cdr import CdrEncoder, stamp_ns
+from s2r_cli.recording.episode_metadata import (
+    REQUIRED_METADATA_KEYS,
+    RESERVED_METADATA_KEYS,
+    check_metadata_keys,
+    episode_metadata_json,
 )
-#: Keys the recorder adds to the metadata itself.
-RESERVED_METADATA_KEYS = ("format", "format_version", "s2r_version", "t_start_s", "object_names")
+from s2r_cli.recording.partial_bag import PartialBag
+from s2r_cli.storage.atomic import deferred_sigint
+
+__all__ = [
+    "FLUSH_INTERVAL_S",
+    "REQUIRED_METADATA_KEYS",
+    "RESERVED_METADATA_KEYS",
+    "EpisodeRecorder",
+]
 
 #: How often the writer thread drains what was recorded (seconds). Bounds the data still in
 #: memory, not what reaches the bag: close() always writes everything.
@@ -91,23 +75,6 @@ def _vector(a: ArrayLike, n: int, what: str) -> NDArray[np.float64]:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{what}: contains NaN or inf: {arr.tolist()}")
     return arr
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)  # signal 0: existence check only, nothing is sent
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def _fsync_tree(folder: Path) -> None:
-    for f in folder.iterdir():
-        with open(f, "rb") as fh:
-            os.fsync(fh.fileno())
-    fsync_dir(folder)
 
 
 class EpisodeRecorder:
@@ -138,31 +105,16 @@ class EpisodeRecorder:
         object_names: Sequence[str] = (),
     ) -> None:
         self.path = Path(path)
-        self.aborted_path = aborted_path(self.path)
-        self._partial_root = partial_root(self.path, os.getpid())
-        self._partial_bag = self._partial_root / self.path.name
-        missing = [k for k in REQUIRED_METADATA_KEYS if k not in metadata]
-        if missing:
-            raise ValueError(f"episode metadata: missing keys {missing}")
-        reserved = [k for k in RESERVED_METADATA_KEYS if k in metadata]
-        if reserved:
-            raise ValueError(f"episode metadata: keys {reserved} are set by the recorder")
+        self._bag = PartialBag(self.path)
+        self.aborted_path = self._bag.aborted_path
+        check_metadata_keys(metadata)
         self._t_start_ns = stamp_ns(t_start_s, "t_start_s")
         self.object_names: tuple[str, ...] = tuple(object_names)
         if len(set(self.object_names)) != len(self.object_names):
             raise ValueError(f"object_names: duplicates in {list(self.object_names)}")
-        full = {
-            "format": tp.EPISODE_FORMAT,
-            "format_version": tp.EPISODE_FORMAT_VERSION,
-            "s2r_version": __version__,
-            "t_start_s": float(t_start_s),
-            "object_names": list(self.object_names),
-            **dict(metadata),
-        }
-        try:
-            self._metadata_json = json.dumps(full, default=json_default, allow_nan=False)
-        except (TypeError, ValueError) as err:
-            raise ValueError(f"episode metadata: not JSON serialisable: {err}") from err
+        self._metadata_json = episode_metadata_json(
+            metadata, t_start_s=t_start_s, object_names=self.object_names
+        )
         self.metadata: dict[str, Any] = json.loads(self._metadata_json)
 
         self._lock = threading.Lock()
@@ -171,7 +123,6 @@ class EpisodeRecorder:
         self._wake = threading.Event()
         self._stopping = False
         self._thread: threading.Thread | None = None
-        self._writer: Writer | None = None
         self._error: BaseException | None = None
         self._counts: dict[str, int] = {}
         self._late_samples = 0
@@ -186,35 +137,13 @@ class EpisodeRecorder:
         """Create the (temporary) bag, register every topic, write the metadata message."""
         if self._status != "new":
             raise RuntimeError(f"{self.path}: recorder already {self._status}")
-        if self.path.exists():
-            raise BagError(f"{self.path}: a bag already exists there; refusing to overwrite it")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._remove_stale_partials()
-        if self._partial_root.exists():
-            raise BagError(f"{self.path}: this process is already recording it")
-        self._partial_root.mkdir()
-        writer = Writer(self._partial_bag, version=9, storage_plugin=StoragePlugin.MCAP)
-        try:
-            writer.open()
-            ts = typestore()
-            self._connections = {
-                t.name: writer.add_connection(t.name, t.msgtype, typestore=ts)
-                for t in tp.TOPICS
-                if t.name != tp.OBJECTS or self.object_names
-            }
-            self._counts = dict.fromkeys(self._connections, 0)
-            writer.write(
-                self._connections[tp.EPISODE],
-                self._t_start_ns,
-                self._encoder.string(self._metadata_json),
-            )
-            self._counts[tp.EPISODE] = 1
-        except (WriterError, OSError) as err:
-            with contextlib.suppress(Exception):
-                writer.abort()
-            shutil.rmtree(self._partial_root, ignore_errors=True)
-            raise BagError(f"{self.path}: cannot create bag: {err}") from err
-        self._writer = writer
+        self._connections = self._bag.create(
+            with_objects=bool(self.object_names),
+            t_start_ns=self._t_start_ns,
+            metadata_cdr=self._encoder.string(self._metadata_json),
+        )
+        self._counts = dict.fromkeys(self._connections, 0)
+        self._counts[tp.EPISODE] = 1
         self._thread = threading.Thread(target=self._run, name="s2r-bag-writer", daemon=True)
         self._status = "open"
         self._thread.start()
@@ -268,26 +197,15 @@ class EpisodeRecorder:
     def _finish(self, dest: Path, recording: str, reason: str | None) -> Path | None:
         """Close the writer (thread already stopped) and rename the bag to ``dest``; on any
         failure discard the partial bag and return ``None``."""
-        writer = self._writer
-        assert writer is not None
+        assert self._bag.writer is not None
         if self._error is not None:
-            self._discard(writer)
+            self._discard(abort_writer=True)
             return None
         try:
-            writer.set_custom_data("s2r.format", f"{tp.EPISODE_FORMAT}/{tp.EPISODE_FORMAT_VERSION}")
-            writer.set_custom_data("s2r.recording", recording)
-            if reason is not None:
-                writer.set_custom_data("s2r.abort_reason", reason)
-            writer.close()
-            _fsync_tree(self._partial_bag)
-            if dest == self.aborted_path and dest.exists():
-                shutil.rmtree(dest)  # an older aborted attempt of this episode
-            os.rename(self._partial_bag, dest)
-            self._partial_root.rmdir()
-            fsync_dir(dest.parent)
+            self._bag.finish(dest, recording, reason)
         except Exception as err:
             self._error = err
-            self._discard(None)
+            self._discard(abort_writer=False)
             return None
         self.result_path = dest
         return dest
@@ -405,7 +323,7 @@ class EpisodeRecorder:
                 self._counts[name] += 1
 
     def _run(self) -> None:
-        writer = self._writer
+        writer = self._bag.writer
         enc = self._encoder
         assert writer is not None
         c = self._connections
@@ -451,20 +369,6 @@ class EpisodeRecorder:
         assert self._thread is not None
         self._thread.join()
 
-    def _discard(self, writer: Writer | None) -> None:
+    def _discard(self, *, abort_writer: bool) -> None:
         self._status = "failed"
-        if writer is not None:
-            with contextlib.suppress(Exception):
-                writer.abort()
-        shutil.rmtree(self._partial_root, ignore_errors=True)
-
-    def _remove_stale_partials(self) -> None:
-        """Delete partial folders of this episode left by crashed processes."""
-        prefix = f".{self.path.name}{PARTIAL_MARK}"
-        for p in self.path.parent.glob(f"{prefix}*"):
-            try:
-                pid = int(p.name[len(prefix) :])
-            except ValueError:
-                continue
-            if pid != os.getpid() and not _pid_alive(pid):
-                shutil.rmtree(p, ignore_errors=True)
+        self._bag.discard(abort_writer=abort_writer)

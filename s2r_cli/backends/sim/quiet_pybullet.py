@@ -9,9 +9,10 @@ from __future__ import annotations
 import ctypes
 import os
 import sys
+from types import ModuleType
 
 
-def _import_quietly():  # type: ignore[no-untyped-def]
+def _import_quietly() -> ModuleType:
     sys.stdout.flush()
     sys.stderr.flush()
     saved = {fd: os.dup(fd) for fd in (1, 2)}

@@ -78,6 +78,9 @@ def sample_scene(
 ) -> dict[str, F64]:
     """Initial ``T_base_object`` per cube: the target cube where the push fits inside the region,
     the other cube at least ``min_clearance_m`` from the push corridor (behind + swept path)."""
+    # imported here: the metrics' kernels import numba, which the CLI does not load at start
+    from s2r_cli.metrics import point_segment_distance
+
     (x0, x1), (y0, y1) = tasks_cfg.region_x_m, tasks_cfg.region_y_m
     d = task.direction_vec[:2]
     travel = tasks_cfg.push_distance_m
@@ -88,7 +91,7 @@ def sample_scene(
     corridor_b = target_xy + d * (travel + 0.03)
     for _ in range(1000):
         other_xy = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
-        if _point_segment_distance(other_xy, corridor_a, corridor_b) >= tasks_cfg.min_clearance_m:
+        if point_segment_distance(other_xy, corridor_a, corridor_b) >= tasks_cfg.min_clearance_m:
             break
     else:  # pragma: no cover - the region is large enough by construction
         raise InputError(
@@ -96,12 +99,6 @@ def sample_scene(
         )
     size = scene.cube_size_m
     return {task.color: _cube_pose(target_xy, size), task.other_color: _cube_pose(other_xy, size)}
-
-
-def _point_segment_distance(p: F64, a: F64, b: F64) -> float:
-    ab = b - a
-    s = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + s * ab)))
 
 
 @dataclass(frozen=True)

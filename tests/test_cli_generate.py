@@ -103,7 +103,7 @@ def test_resume_and_overwrite(small_set, tmp_path):
     assert resumed.exit_code == 0, resumed.output
     assert load_episode(out / "episode_000000.npz").success
     other = one_task("--seed", "1", "--resume")
-    assert other.exit_code == 1 and "different seed" in other.output
+    assert other.exit_code == 1 and "field seed is 0, this run 1" in other.output
     assert one_task("--seed", "1", "--overwrite").exit_code == 0
 
 

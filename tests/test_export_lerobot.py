@@ -591,9 +591,9 @@ def test_partial_episode_is_discarded_not_encoded_into_the_next(tmp_path: Path) 
     so the temporary PNG folder LeRobot encodes from."""
     import pandas as pd
 
-    from s2r_cli.export.lerobot_writer import (
-        _discard_partial_episode,
+    from s2r_cli.export.lerobot_api import (
         dataset_features,
+        discard_partial_episode,
         require_lerobot,
     )
 
@@ -605,7 +605,7 @@ def test_partial_episode_is_discarded_not_encoded_into_the_next(tmp_path: Path) 
     junk, good = synthetic_episode(7, 10), synthetic_episode(0, 6)
     for i in range(10):
         ds.add_frame(_frame(junk, i))
-    _discard_partial_episode(ds)
+    discard_partial_episode(ds)
     assert not list(out.glob("images/*/episode-*"))
     for i in range(6):
         ds.add_frame(_frame(good, i))

@@ -29,6 +29,7 @@ from s2r_cli.experts.expert_set import (
     EpisodeSpec,
     Manifest,
     ManifestEntry,
+    ManifestFile,
     Shard,
     episode_specs,
     read_manifest,
@@ -237,13 +238,11 @@ def _prepare_out(out: Path, manifest: Manifest, resume: bool, overwrite: bool) -
     if nonempty and resume:
         if not (out / MANIFEST).is_file():
             raise InputError(f"--out {out}: cannot --resume, no {MANIFEST} there")
-        old = read_manifest(out)
-        for key in ("seed", "tasks", "n_per_task", "images", "shard", "config"):
-            if getattr(old, key) != getattr(manifest, key):
-                raise InputError(
-                    f"--resume {out}: the existing set has a different {key} ({getattr(old, key)!r}); "
-                    "use the same arguments or another --out"
-                )
+        found = ManifestFile.load(out / MANIFEST)
+        found.check_same(
+            manifest.to_file(), out, hint="resume with the same arguments, or choose another --out"
+        )
+        old = found.manifest()
         for tmp in out.glob("*.tmp"):
             tmp.unlink()
         for entry in old.episodes:
@@ -275,15 +274,15 @@ def generate_expert_set(
         raise InputError(f"--workers {workers}: expected a positive integer")
     specs = episode_specs(tasks, n_per_task, shard)
     base = Manifest(
-        __version__,
-        config.model_dump(mode="json"),
-        seed,
-        tuple(t.name for t in tasks),
-        n_per_task,
-        images,
-        shard,
-        False,
-        (),
+        s2r_version=__version__,
+        config=config.model_dump(mode="json"),
+        seed=seed,
+        tasks=tuple(t.name for t in tasks),
+        n_per_task=n_per_task,
+        images=images,
+        shard=shard,
+        complete=False,
+        episodes=(),
     )
     done = _prepare_out(out, base, resume, overwrite)
     old_entries = {e.episode_id: e for e in (read_manifest(out).episodes if done else ())}
@@ -308,11 +307,11 @@ def generate_expert_set(
         outcomes.append(outcome)
         if outcome.success:
             entries[outcome.episode_id] = ManifestEntry(
-                outcome.episode_id,
-                outcome.task,
-                episode_filename(outcome.episode_id),
-                True,
-                outcome.attempts,
+                episode_id=outcome.episode_id,
+                task=outcome.task,
+                file=episode_filename(outcome.episode_id),
+                success=True,
+                attempts=outcome.attempts,
             )
         write_manifest(False)
         if on_outcome is not None:

@@ -12,106 +12,52 @@ which dataset episode is kept in a small sidecar, ``<out>/s2r_export.json``, rew
 atomically around every ``save_episode``: first with the episode as ``pending``, then as done.
 A crash between the two is resolved on resume by comparing with the dataset's own episode count.
 
-torch and lerobot are imported only when a dataset is written (they are the ``s2r[lerobot]``
-extra; a robot-side install may lack them).
+The episode: :mod:`s2r_cli.export.episode`; LeRobot's API: :mod:`s2r_cli.export.lerobot_api`;
+images: :mod:`s2r_cli.export.images`. torch and lerobot are imported only when a dataset is
+written (they are the ``s2r[lerobot]`` extra; a robot-side install may lack them).
 """
 
 from __future__ import annotations
 
-import logging
-import os
 import shutil
-from collections.abc import Callable, Iterable, Iterator, Mapping
-from contextlib import contextmanager
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
 from s2r_cli.errors import ExportError
 from s2r_cli.export.config import ExportConfig
+from s2r_cli.export.episode import ExportEpisode
+from s2r_cli.export.images import episode_images, image_hw
+from s2r_cli.export.lerobot_api import (
+    ACTION_KEY,
+    IMAGE_PREFIX,
+    JOINTS_KEY,
+    ROBOT_TYPE,
+    STATE_KEY,
+    add_episode,
+    dataset_features,
+    discard_partial_episode,
+    require_lerobot,
+)
+from s2r_cli.export.lerobot_api import quiet as _quiet  # the name bench/bench_export.py uses
 from s2r_cli.export.sidecar import SIDECAR_NAME, ExportSidecar
-from s2r_cli.geometry.chunks import ACTION_NAMES
 
-F64 = NDArray[np.float64]
-
-ROBOT_TYPE = "fr3"
-STATE_NAMES = ("x", "y", "z", "qx", "qy", "qz", "qw", "gripper")
-JOINT_NAMES = tuple(f"fr3_joint{i}" for i in range(1, 8))
-STATE_KEY = "observation.state"
-JOINTS_KEY = "observation.joints"
-ACTION_KEY = "action"
-IMAGE_PREFIX = "observation.images."
-INSTALL_HINT = "pip install 's2r[lerobot]'"
-
-
-@dataclass(frozen=True, eq=False)
-class ExportEpisode:
-    """One episode as LeRobot frames: frame ``i`` is the moment action ``i`` starts.
-
-    ``images``: camera name -> ``(T, H, W, 3)`` uint8 RGB; ``state`` ``(T, 8)``: measured TCP pose
-    ``(x, y, z, qx, qy, qz, qw)`` in the base frame + measured gripper width (m); ``action``
-    ``(T, 8)``: ``(dx, dy, dz, qx, qy, qz, qw, g)``; ``joints`` ``(T, 7)`` rad; ``action_t_s``
-    ``(T,)``: when each action started (s from episode start; gives the action rate).
-    ``source_id`` identifies the source episode across runs (resume); ``source_path`` is the
-    bag or file it came from.
-    """
-
-    episode_id: int
-    instruction: str
-    images: Mapping[str, NDArray[np.uint8]]
-    state: F64
-    action: F64
-    joints: F64
-    action_t_s: F64
-    source_id: str
-    source_path: str
-
-    def __post_init__(self) -> None:
-        where = f"episode {self.episode_id} ({self.source_path})"
-        if not self.instruction:
-            raise ExportError(f"{where}: empty instruction (the LeRobot task)")
-        n = len(self.action)
-        if n < 1:
-            raise ExportError(f"{where}: no actions to export")
-        for name, arr, tail in (
-            ("state", self.state, (8,)),
-            ("action", self.action, (8,)),
-            ("joints", self.joints, (7,)),
-            ("action_t_s", self.action_t_s, ()),
-        ):
-            if np.shape(arr) != (n, *tail):
-                raise ExportError(
-                    f"{where}: {name} has shape {np.shape(arr)}, expected {(n, *tail)}"
-                )
-            if not np.all(np.isfinite(arr)):
-                raise ExportError(f"{where}: {name} contains NaN or inf")
-        if np.any(np.diff(self.action_t_s) < 0):
-            raise ExportError(f"{where}: action_t_s is not non-decreasing")
-        if not self.images:
-            raise ExportError(f"{where}: no camera images")
-        for cam, img in self.images.items():
-            if not cam.replace("_", "").isalnum():
-                raise ExportError(f"{where}: camera name {cam!r} must be letters, digits or _")
-            if img.dtype != np.uint8 or img.ndim != 4 or img.shape[0] != n or img.shape[3] != 3:
-                raise ExportError(
-                    f"{where}: camera {cam!r} images are {img.dtype} {img.shape}, "
-                    f"expected uint8 ({n}, H, W, 3)"
-                )
-
-    @property
-    def n_frames(self) -> int:
-        return len(self.action)
-
-    @property
-    def action_rate_hz(self) -> float | None:
-        """1 / median interval between action starts (robust to gripper pauses); None if < 2."""
-        if self.n_frames < 2:
-            return None
-        dt = float(np.median(np.diff(self.action_t_s)))
-        return 1.0 / dt if dt > 0 else None
+__all__ = [
+    "ACTION_KEY",
+    "IMAGE_PREFIX",
+    "JOINTS_KEY",
+    "ROBOT_TYPE",
+    "SIDECAR_NAME",
+    "STATE_KEY",
+    "ExportEpisode",
+    "WriteResult",
+    "WrittenEpisode",
+    "dataset_features",
+    "exported_source_ids",
+    "require_lerobot",
+    "write_lerobot",
+]
 
 
 @dataclass(frozen=True)
@@ -153,84 +99,6 @@ def exported_source_ids(out: Path) -> frozenset[str]:
     return ExportSidecar.read(out).source_ids
 
 
-# ------------------------------------------------------------------------------------ lerobot
-
-
-def require_lerobot() -> Any:
-    """The ``LeRobotDataset`` class, or an ExportError telling how to install the extra."""
-    try:
-        from lerobot.datasets.lerobot_dataset import LeRobotDataset
-    except ImportError as exc:
-        raise ExportError(
-            f"exporting to LeRobot needs the lerobot extra ({exc.name or exc}): {INSTALL_HINT}"
-        ) from None
-    return LeRobotDataset
-
-
-@contextmanager
-def _quiet() -> Iterator[None]:
-    """Silence SVT-AV1's banner, libav's info lines and the per-episode HF 'Map' bars (the CLI
-    draws its own progress)."""
-    os.environ.setdefault("SVT_LOG", "1")
-    try:
-        from datasets.utils import logging as ds_logging
-
-        was_enabled = ds_logging.is_progress_bar_enabled()
-        ds_logging.disable_progress_bar()
-    except ImportError:  # pragma: no cover - datasets comes with lerobot
-        was_enabled = False
-    libav = logging.getLogger("libav")
-    level = libav.level
-    libav.setLevel(logging.ERROR)
-    try:
-        import av.logging
-
-        av.logging.set_libav_level(av.logging.ERROR)  # LeRobot restores libav's own stderr logger
-    except (ImportError, AttributeError):  # pragma: no cover - PyAV comes with lerobot
-        pass
-    try:
-        yield
-    finally:
-        libav.setLevel(level)
-        if was_enabled:
-            ds_logging.enable_progress_bar()
-
-
-def dataset_features(cameras: Mapping[str, tuple[int, int]]) -> dict[str, dict[str, Any]]:
-    """The LeRobot feature spec: one video per camera (``(H, W)``), state, joints, action."""
-    feats: dict[str, dict[str, Any]] = {
-        IMAGE_PREFIX + cam: {
-            "dtype": "video",
-            "shape": (int(h), int(w), 3),
-            "names": ["height", "width", "channels"],
-        }
-        for cam, (h, w) in sorted(cameras.items())
-    }
-    feats[STATE_KEY] = {"dtype": "float32", "shape": (8,), "names": list(STATE_NAMES)}
-    feats[JOINTS_KEY] = {"dtype": "float32", "shape": (7,), "names": list(JOINT_NAMES)}
-    feats[ACTION_KEY] = {"dtype": "float32", "shape": (8,), "names": list(ACTION_NAMES)}
-    return feats
-
-
-def _image_hw(size: int | tuple[int, int] | None) -> tuple[int, int] | None:
-    if size is None:
-        return None
-    hw = (size, size) if isinstance(size, int) else (int(size[0]), int(size[1]))
-    if min(hw) < 8 or max(hw) > 4096:
-        raise ExportError(f"image size {hw} (height, width): expected 8..4096 pixels each")
-    return hw
-
-
-def _resize(frames: NDArray[np.uint8], hw: tuple[int, int]) -> NDArray[np.uint8]:
-    if frames.shape[1:3] == hw:
-        return frames
-    import cv2
-
-    h, w = hw
-    interp = cv2.INTER_AREA if h * w < frames.shape[1] * frames.shape[2] else cv2.INTER_LINEAR
-    return np.stack([cv2.resize(f, (w, h), interpolation=interp) for f in frames])
-
-
 def _open_existing(
     LeRobotDataset: Any, out: Path, repo_id: str, config: ExportConfig
 ) -> tuple[Any, ExportSidecar]:
@@ -268,28 +136,6 @@ def _open_existing(
     return ds, sidecar
 
 
-def _discard_partial_episode(ds: Any) -> None:
-    """Drop frames added for an episode that was never saved (their temporary PNGs too, which
-    ``save_episode`` of the next episode with the same index would otherwise encode)."""
-    from lerobot.datasets.utils import DEFAULT_IMAGE_PATH
-
-    buf = getattr(ds, "episode_buffer", None)
-    if not buf or not buf.get("size"):
-        return
-    if ds.image_writer is not None:
-        ds.image_writer.wait_until_done()
-    ep_index = int(np.asarray(buf["episode_index"]).reshape(-1)[0])
-    for key in ds.meta.camera_keys:
-        img_dir = (
-            ds.root
-            / Path(
-                DEFAULT_IMAGE_PATH.format(image_key=key, episode_index=ep_index, frame_index=0)
-            ).parent
-        )
-        shutil.rmtree(img_dir, ignore_errors=True)
-    ds.episode_buffer = ds.create_episode_buffer()
-
-
 def write_lerobot(
     episodes: Iterable[ExportEpisode],
     out: Path,
@@ -310,7 +156,7 @@ def write_lerobot(
     """
     config = config or ExportConfig()
     out = Path(out)
-    hw_request = _image_hw(image_size)
+    hw_request = image_hw(image_size)
     if out.exists() and not resume:
         raise ExportError(
             f"{out}: output exists; pass --resume to append to it, or choose another --out"
@@ -336,7 +182,7 @@ def write_lerobot(
                     )
                     created = True
                 assert sidecar is not None
-                frames = _episode_images(ep, sidecar, hw_request)
+                frames = episode_images(ep, sidecar, hw_request)
                 index = int(ds.meta.total_episodes)
                 entry = WrittenEpisode(
                     episode_index=index,
@@ -349,7 +195,7 @@ def write_lerobot(
                 )
                 sidecar = sidecar.with_pending(asdict(entry))
                 sidecar.save(out)
-                _add_episode(ds, ep, frames)
+                add_episode(ds, ep, frames)
                 sidecar = sidecar.with_done(asdict(entry))
                 sidecar.save(out)
                 done.add(ep.source_id)
@@ -359,7 +205,7 @@ def write_lerobot(
         finally:
             if ds is not None:
                 try:
-                    _discard_partial_episode(ds)
+                    discard_partial_episode(ds)
                 finally:
                     ds.stop_image_writer()
                     ds.finalize()
@@ -422,43 +268,3 @@ def _create(
     )
     sidecar.save(out)
     return ds, sidecar
-
-
-def _episode_images(
-    ep: ExportEpisode, sidecar: ExportSidecar, hw_request: tuple[int, int] | None
-) -> dict[str, NDArray[np.uint8]]:
-    """The episode's images at the dataset's size (resized only when a size was asked for)."""
-    where = f"episode {ep.episode_id} ({ep.source_path})"
-    if set(ep.images) != set(sidecar.cameras):
-        raise ExportError(
-            f"{where}: cameras {sorted(ep.images)}, the dataset has {sorted(sidecar.cameras)}"
-        )
-    frames = {}
-    for cam, img in ep.images.items():
-        h, w = sidecar.cameras[cam]
-        if hw_request is not None and hw_request != (h, w):
-            raise ExportError(
-                f"{where}: the dataset's {cam!r} images are {h}x{w}, not the asked {hw_request}"
-            )
-        if img.shape[1:3] != (h, w) and hw_request is None:
-            raise ExportError(
-                f"{where}: camera {cam!r} recorded {img.shape[1]}x{img.shape[2]}, the dataset holds "
-                f"{h}x{w}; pass an image size (--image-size {h}x{w}) to resize"
-            )
-        frames[cam] = _resize(img, (h, w))
-    return frames
-
-
-def _add_episode(ds: Any, ep: ExportEpisode, images: Mapping[str, NDArray[np.uint8]]) -> None:
-    state = ep.state.astype(np.float32)
-    joints = ep.joints.astype(np.float32)
-    action = ep.action.astype(np.float32)
-    keys = {cam: IMAGE_PREFIX + cam for cam in images}
-    for i in range(ep.n_frames):
-        frame: dict[str, Any] = {key: images[cam][i] for cam, key in keys.items()}
-        frame[STATE_KEY] = state[i]
-        frame[JOINTS_KEY] = joints[i]
-        frame[ACTION_KEY] = action[i]
-        frame["task"] = ep.instruction
-        ds.add_frame(frame)
-    ds.save_episode()

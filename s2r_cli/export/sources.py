@@ -27,7 +27,7 @@ import yaml
 from s2r_cli.errors import BagError, ExportError
 from s2r_cli.experts.expert_set import MANIFEST
 from s2r_cli.export.config import ExportConfig
-from s2r_cli.export.lerobot_writer import ExportEpisode
+from s2r_cli.export.episode import ExportEpisode
 from s2r_cli.recording import topics as tp
 from s2r_cli.storage.session import INDEX_NAME as SESSION_INDEX
 

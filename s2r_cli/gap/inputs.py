@@ -146,10 +146,6 @@ class PairInput:
             object.__setattr__(self, "baseline_success", bool(self.baseline_success))
 
     @property
-    def has_baseline(self) -> bool:
-        return self.baseline_T_base_tcp is not None
-
-    @property
     def n_chunks(self) -> int:
         return int(self.sim_chunk_index.max()) + 1
 

@@ -5,7 +5,7 @@ and a bag: the sim target path is the expert's start pose followed by its ``chun
 (the commanded path, motion to the first target included); the real path is the bag's
 ``/tcp_pose`` from the start of the first action (the last sample at or before the first
 ``/target_pose`` stamp) to the end. Pushed-cube positions come from the expert's object
-trajectory and the bag's ``/s2r/objects`` (lab/sim only).
+trajectory and the bag's ``/s2r/objects`` (lab/sim only). The paths: :mod:`s2r_cli.gap.paths`.
 
 Sessions of two kinds hold a real execution of the expert's chunks:
 
@@ -26,37 +26,43 @@ Wrong input is one :class:`~s2r_cli.errors.S2RError` line: a session of neither 
 holds no bag, or was recorded from another expert set (same id, different task, targets or
 chunks); a baseline that was not recorded on ``sim``. An episode that cannot be compared
 (unreadable bag, no ``/tcp_pose``, aborted, stopped early) is listed in the report as excluded,
-unless ``strict``; if none can be compared, the first reasons are raised.
+unless ``strict``; if none can be compared, the first reasons are raised. The checks:
+:mod:`s2r_cli.gap.session_checks`.
 """
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import numpy as np
-from numpy.typing import NDArray
-
-from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
+from s2r_cli.backends.realtime import RealtimeBound
 from s2r_cli.errors import InputError, S2RError, SessionError
-from s2r_cli.experts.episodes import ExpertEpisode
-from s2r_cli.experts.expert_set import ExpertSet, load_expert_set
+from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.gap.inputs import ExcludedEpisode, PairInput
-from s2r_cli.recording import topics as tp
-from s2r_cli.recording.reader import BagEpisode, read_episode_bag
-from s2r_cli.storage.session import EpisodeEntry, Session
+from s2r_cli.gap.paths import measured_path, object_positions, sim_target_path, target_object
+from s2r_cli.gap.session_checks import (
+    CHUNK_TOLERANCE,
+    TARGET_TOLERANCE_M,
+    Skip,
+    check_identity,
+    check_same_experts,
+    open_session,
+    read_bag,
+    realtime_problem,
+)
 
-F64 = NDArray[np.float64]
-
-#: A session's /target_pose and the expert's targets must agree to this (metres): the replay
-#: sends the expert's targets unchanged, so anything larger means another expert set.
-TARGET_TOLERANCE_M = 1e-6
-
-#: An evaluation of the expert policy records the expert's chunks unchanged (float64 in the
-#: bag): anything larger than this means another policy or another expert set.
-CHUNK_TOLERANCE = 1e-9
+__all__ = [
+    "CHUNK_TOLERANCE",
+    "TARGET_TOLERANCE_M",
+    "LoadedPairs",
+    "ProgressFn",
+    "load_pairs",
+    "measured_path",
+    "realtime_problem",
+    "sim_target_path",
+    "target_object",
+]
 
 ProgressFn = Callable[[int, int, str], None]
 
@@ -71,201 +77,6 @@ class LoadedPairs:
     sources: dict[str, str | None]
 
 
-class _Skip(Exception):
-    """An episode that cannot be compared: becomes an :class:`ExcludedEpisode`."""
-
-
-def sim_target_path(ep: ExpertEpisode) -> tuple[F64, NDArray[np.int64]]:
-    """Start pose + targets ``(1 + m*k, 7)`` and the chunk of each vertex (start: chunk 0)."""
-    m, k = ep.chunks.shape[:2]
-    poses = np.vstack([ep.init_T_base_tcp[None, :], ep.target_T_base_tcp])
-    chunk = np.concatenate([[0], np.repeat(np.arange(m), k)]).astype(np.int64)
-    return poses, chunk
-
-
-def measured_path(bag: BagEpisode) -> tuple[F64, F64]:
-    """``(t_s, T_base_tcp)`` of the bag from the start of the first action (times from the
-    episode start). Without ``/target_pose`` messages, the whole ``/tcp_pose`` record."""
-    t, T = bag.tcp_t_s, bag.T_base_tcp
-    i0 = 0
-    if len(bag.target_t_s):
-        i0 = max(0, int(np.searchsorted(t, bag.target_t_s[0] + 0.5e-9, side="right")) - 1)
-    return t[i0:] - bag.t_start_s, T[i0:]
-
-
-def target_object(task: str, object_names: tuple[str, ...]) -> int | None:
-    """Index of the pushed cube in ``object_names`` (``push_left_red`` -> ``red`` or ``red_cube``)."""
-    parts = task.split("_")
-    if len(parts) < 3:
-        return None
-    color = parts[-1]
-    for i, name in enumerate(object_names):
-        if name == color:
-            return i
-    for i, name in enumerate(object_names):
-        if color in name.replace("-", "_").split("_"):
-            return i
-    return None
-
-
-def _evaluation_policy(session: Session) -> str | None:
-    """The policy of an evaluation session (``evaluation.json``), or ``None`` if unreadable."""
-    # written next to session.json by ``s2r evaluate`` (docs/FORMATS.md, "Evaluation"); read
-    # here only to name the policy in messages (imported here: the evaluate engine is heavy)
-    from s2r_cli.evaluate.report import EVALUATION_FILE
-
-    try:
-        doc = json.loads((session.path / EVALUATION_FILE).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    policy = doc.get("policy") if isinstance(doc, dict) else None
-    return policy if isinstance(policy, str) else None
-
-
-def _open_session(path: Path, what: str) -> Session:
-    session = Session.open(path)
-    kind = session.info.kind
-    if kind == "evaluate" and session.info.experts is None:
-        policy = _evaluation_policy(session)
-        raise SessionError(
-            f"{path}: an evaluation"
-            + (f" of policy {policy!r}" if policy else "")
-            + " on sampled scenes, without an expert set: it has no sim path to compare with; "
-            f"{what} must be a replay (s2r replay) or an evaluation run with --policy expert, "
-            "and --experts the expert set that evaluation used (s2r evaluate --policy expert "
-            "--experts DIR)"
-        )
-    if kind not in ("replay", "evaluate"):
-        raise SessionError(
-            f"{path}: a {kind!r} session; {what} must be a replay of an expert set "
-            "(s2r replay) or an evaluation of --policy expert on it (s2r evaluate)"
-        )
-    if not session.entries:
-        raise SessionError(f"{path}: session holds no episodes (nothing was recorded)")
-    if all(e.bag is None for e in session.entries.values()):
-        raise SessionError(
-            f"{path}: session has no bags ({len(session.entries)} episode(s), all aborted before recording)"
-        )
-    return session
-
-
-def _check_same_experts(
-    session: Session, experts: ExpertSet, entry: EpisodeEntry, ep: ExpertEpisode
-) -> None:
-    if entry.task != ep.task:
-        raise SessionError(
-            f"{session.index_path}: episode {entry.episode_id} is {entry.task!r} but expert episode "
-            f"{ep.episode_id} in {experts.root} is {ep.task!r}: the session was not replayed from this "
-            f"expert set (session.json says experts: {session.info.experts})"
-        )
-
-
-def _check_targets(
-    session: Session, experts: ExpertSet, bag: BagEpisode, ep: ExpertEpisode
-) -> None:
-    got, want = bag.target_T_base_tcp, ep.target_T_base_tcp
-    if len(got) != len(want):
-        raise _Skip(
-            f"{bag.path}: {len(got)} {tp.TARGET_POSE} messages, the expert has {len(want)} targets"
-        )
-    err = float(np.max(np.linalg.norm(got[:, :3] - want[:, :3], axis=1))) if len(got) else 0.0
-    if err > TARGET_TOLERANCE_M:
-        raise SessionError(
-            f"{bag.path}: its targets differ from expert episode {ep.episode_id} in {experts.root} by up "
-            f"to {100 * err:.2f} cm: the session was not replayed from this expert set "
-            f"(session.json says experts: {session.info.experts})"
-        )
-
-
-def _not_expert(session: Session) -> str:
-    source = f"session.json says experts: {session.info.experts}"
-    policy = _evaluation_policy(session)
-    if policy is not None:
-        source += f", evaluation.json says policy: {policy!r}"
-    return (
-        f"the evaluation did not run --policy expert on this expert set ({source}); "
-        "gap-report compares the expert's sim path with a real execution of its chunks"
-    )
-
-
-def _check_chunks(
-    session: Session, experts: ExpertSet, bag: BagEpisode, ep: ExpertEpisode, reason: str
-) -> None:
-    """An evaluation's episode is the expert's if it executed the expert's chunks."""
-    got, want = bag.chunks, ep.chunks
-    if len(got) == 0:
-        raise _Skip(
-            f"{bag.path}: no chunk executed ({tp.ACTION_CHUNK} is empty: the trial stopped before "
-            f"its first action: {reason or 'no reason given'})"
-        )
-    if got.shape[1:] != want.shape[1:]:
-        raise SessionError(
-            f"{bag.path}: chunks of {got.shape[1]} actions, expert episode {ep.episode_id} in "
-            f"{experts.root} has chunks of {want.shape[1]}: {_not_expert(session)}"
-        )
-    n = min(len(got), len(want))
-    err = float(np.max(np.abs(got[:n] - want[:n])))
-    if not err <= CHUNK_TOLERANCE:  # NaN included
-        raise SessionError(
-            f"{bag.path}: its chunks differ from those of expert episode {ep.episode_id} in "
-            f"{experts.root} by up to {err:.3g}: {_not_expert(session)}"
-        )
-    if len(got) != len(want):
-        raise _Skip(
-            f"{bag.path}: {len(got)} of the expert's {len(want)} chunks executed (the trial "
-            f"stopped early: {reason or 'no reason given'}); the comparison needs the whole episode"
-        )
-
-
-def _check_identity(
-    session: Session, experts: ExpertSet, bag: BagEpisode, ep: ExpertEpisode, entry: EpisodeEntry
-) -> None:
-    """The bag executed expert episode ``ep``: by its targets (replay) or chunks (evaluation)."""
-    if session.info.kind == "evaluate":
-        _check_chunks(session, experts, bag, ep, entry.reason)
-    else:
-        _check_targets(session, experts, bag, ep)
-
-
-def _read(session: Session, entry: EpisodeEntry) -> BagEpisode:
-    if entry.bag is None:
-        raise _Skip(f"no bag recorded ({entry.status}: {entry.reason or 'no reason given'})")
-    bag = read_episode_bag(session.path / entry.bag, required=(tp.TCP_POSE,))
-    bag_id = bag.metadata.get("episode_id")
-    if bag_id is not None and bag_id != entry.episode_id:
-        raise _Skip(f"{bag.path}: holds episode {bag_id}, session.json says {entry.episode_id}")
-    if len(bag.tcp_t_s) < 2:
-        raise _Skip(f"{bag.path}: {len(bag.tcp_t_s)} {tp.TCP_POSE} message(s), need at least 2")
-    return bag
-
-
-def _object_positions(bag: BagEpisode, task: str) -> tuple[F64 | None, F64 | None]:
-    idx = target_object(task, bag.object_names)
-    if idx is None or len(bag.object_poses) == 0:
-        return None, None
-    return bag.object_poses[0, idx, :3], bag.object_poses[-1, idx, :3]
-
-
-def realtime_problem(entry: EpisodeEntry, min_sim_wall: float) -> str | None:
-    """Why an episode's real-time figures (lab) put it outside the bound, or ``None``: its loop
-    ran below ``min_sim_wall`` over a window, or broke the bound during a motion (an episode
-    recorded with the lab's abort switched off, or by an s2r without the abort)."""
-    if entry.realtime is None:
-        return None
-    try:
-        rt = RealtimeFigures.from_json(dict(entry.realtime))
-    except (KeyError, TypeError):
-        return "its real-time figures in session.json are incomplete"
-    if rt.violation:
-        return f"recorded although {rt.violation}"
-    if rt.min_window_sim_wall < min_sim_wall:
-        return (
-            f"the lab ran below real time (sim/wall {rt.min_window_sim_wall:.2f} over a window, "
-            f"bound {min_sim_wall:g})"
-        )
-    return None
-
-
 def load_pairs(
     experts_dir: Path | str,
     session_dir: Path | str,
@@ -278,10 +89,10 @@ def load_pairs(
     """Pairs of every labelled session episode with its expert (see the module docstring).
     Lab episodes whose real-time figures break ``min_sim_wall`` are excluded, saying why."""
     experts = load_expert_set(Path(experts_dir))
-    session = _open_session(Path(session_dir), "--session")
+    session = open_session(Path(session_dir), "--session")
     baseline = None
     if baseline_dir is not None:
-        baseline = _open_session(Path(baseline_dir), "--baseline")
+        baseline = open_session(Path(baseline_dir), "--baseline")
         if baseline.info.backend != "sim":
             raise InputError(
                 f"--baseline {baseline_dir}: recorded on {baseline.info.backend!r}; the baseline must be a "
@@ -343,29 +154,29 @@ def load_pairs(
         success = entry.status == "success" if labelled else None
         try:
             ep = experts.load(eid, with_images=False)
-            _check_same_experts(session, experts, entry, ep)
+            check_same_experts(session, experts, entry, ep)
             if not labelled:
-                raise _Skip(f"{entry.status}: {entry.reason or 'no reason given'}")
+                raise Skip(f"{entry.status}: {entry.reason or 'no reason given'}")
             late = realtime_problem(entry, min_sim_wall)
             if late is not None:
                 success = None  # a label from a run that was not real time does not count
-                raise _Skip(late)
-            bag = _read(session, entry)
-            _check_identity(session, experts, bag, ep, entry)
+                raise Skip(late)
+            bag = read_bag(session, entry)
+            check_identity(session, experts, bag, ep, entry)
             t_s, T = measured_path(bag)
             sim, chunk = sim_target_path(ep)
             obj = target_object(ep.task, ep.object_names)
-            init_real, final_real = _object_positions(bag, ep.task)
+            init_real, final_real = object_positions(bag, ep.task)
             b_t = b_T = b_success = None
             if baseline is not None:
                 b_entry = baseline.entry(eid)
                 if b_entry is not None and b_entry.status in ("success", "failure") and b_entry.bag:
                     try:
-                        b_bag = _read(baseline, b_entry)
-                        _check_identity(baseline, experts, b_bag, ep, b_entry)
+                        b_bag = read_bag(baseline, b_entry)
+                        check_identity(baseline, experts, b_bag, ep, b_entry)
                         b_t, b_T = measured_path(b_bag)
                         b_success = b_entry.status == "success"
-                    except _Skip as skip:
+                    except Skip as skip:
                         baseline_problems.append(f"episode {eid}: {skip}")
                     except SessionError:
                         raise
@@ -397,7 +208,7 @@ def load_pairs(
             )
         except SessionError:
             raise
-        except _Skip as skip:
+        except Skip as skip:
             if strict and labelled:
                 raise SessionError(f"episode {eid}: {skip}") from None
             excluded.append(ExcludedEpisode(eid, entry.task, str(skip), success))

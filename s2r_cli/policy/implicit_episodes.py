@@ -21,14 +21,6 @@ OBJECT_MOVED_M = 0.02
 REACH_M = 0.10
 
 
-def _distance_to_segment(
-    p: NDArray[np.float64], a: NDArray[np.float64], b: NDArray[np.float64]
-) -> float:
-    ab = b - a
-    s = float(np.clip(np.dot(p - a, ab) / max(float(np.dot(ab, ab)), 1e-12), 0.0, 1.0))
-    return float(np.linalg.norm(p - (a + s * ab)))
-
-
 def scene_change(
     tcp_before: NDArray[np.float64],
     poses_before: Mapping[str, NDArray[np.float64]],
@@ -37,6 +29,9 @@ def scene_change(
 ) -> str | None:
     """Why the world of the current request is not the previous request's continued (``None``:
     it is). Positions in metres, base frame; poses ``(7,)``, TCP positions ``(3,)``."""
+    # imported here: the metrics' kernels import numba, which the policy server does not need
+    from s2r_cli.metrics import point_segment_distance
+
     if set(poses_before) != set(poses_now):
         return f"the objects changed from {sorted(poses_before)} to {sorted(poses_now)}"
     for name in sorted(poses_now):
@@ -45,8 +40,8 @@ def scene_change(
         if moved <= OBJECT_MOVED_M:
             continue
         reach = min(
-            _distance_to_segment(before, tcp_before, tcp_now),
-            _distance_to_segment(now, tcp_before, tcp_now),
+            point_segment_distance(before, tcp_before, tcp_now),
+            point_segment_distance(now, tcp_before, tcp_now),
         )
         if reach > REACH_M:
             return (

@@ -1,0 +1,111 @@
+"""The shape of the tree: the pipeline's stages as packages, small modules, no import cycles,
+and a repository that stands on its own (docs/ARCHITECTURE.md, "The tree")."""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PKG = REPO / "s2r_cli"
+#: a module is one concept: past this many lines it is split
+MAX_MODULE_LINES = 420
+#: what may sit at the top of the package besides the stage packages
+TOP_LEVEL = {"__init__.py", "__main__.py", "errors.py", "tasks.py", "py.typed"}
+STAGES = {
+    "geometry", "execution", "backends", "storage", "recording", "experts", "rollout",
+    "evaluate", "policy", "export", "gap", "metrics", "cli", "config",
+}  # fmt: skip
+
+
+def modules() -> dict[str, Path]:
+    out = {}
+    for p in PKG.rglob("*.py"):
+        name = ".".join(p.relative_to(REPO).with_suffix("").parts)
+        out[name.removesuffix(".__init__")] = p
+    return out
+
+
+def import_time_deps(path: Path, known: dict[str, Path]) -> set[str]:
+    """s2r_cli modules imported when ``path`` is imported (not inside functions, not for typing)."""
+    deps: set[str] = set()
+    stack: list[ast.AST] = list(ast.parse(path.read_text(encoding="utf-8")).body)
+    while stack:
+        node = stack.pop()
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.Lambda):
+            continue
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            continue
+        if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("s2r_cli"):
+            for alias in node.names:
+                sub = f"{node.module}.{alias.name}"
+                deps.add(sub if sub in known else node.module)
+        elif isinstance(node, ast.Import):
+            deps.update(a.name for a in node.names if a.name.startswith("s2r_cli"))
+        stack.extend(ast.iter_child_nodes(node))
+    return {d for d in deps if d in known}
+
+
+def test_the_top_of_the_package_shows_the_stages():
+    entries = {p.name for p in PKG.iterdir() if p.name != "__pycache__"}
+    assert entries - TOP_LEVEL - STAGES == set(), "modules at the top beyond config/errors/tasks"
+    assert STAGES <= entries
+
+
+def test_no_module_is_over_the_size_of_one_concept():
+    long = {
+        str(p.relative_to(REPO)): n
+        for p in PKG.rglob("*.py")
+        if (n := len(p.read_text(encoding="utf-8").splitlines())) > MAX_MODULE_LINES
+    }
+    assert long == {}
+
+
+def test_no_import_cycles():
+    known = modules()
+    graph = {m: import_time_deps(p, known) - {m} for m, p in known.items()}
+    # Tarjan's strongly connected components
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    cycles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                cycles.append(sorted(comp))
+
+    for v in graph:
+        if v not in index:
+            visit(v)
+    assert cycles == []
+
+
+def test_the_repository_refers_to_nothing_outside_it():
+    pattern = re.compile(r"DESIGN\.md|\.\./shared|paper\.tex")
+    hits = []
+    for folder in ("s2r_cli", "tests", "bench", "docs"):
+        for p in (REPO / folder).rglob("*"):
+            if p.suffix in (".py", ".md", ".yaml") and p.name != Path(__file__).name:
+                for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1):
+                    if pattern.search(line):
+                        hits.append(f"{p.relative_to(REPO)}:{i}")
+    for name in ("README.md", "CHANGELOG.md", "Makefile", "pyproject.toml"):
+        text = (REPO / name).read_text(encoding="utf-8")
+        hits += [f"{name}:{i}" for i, ln in enumerate(text.splitlines(), 1) if pattern.search(ln)]
+    assert hits == []

@@ -128,16 +128,3 @@ def calibrate_scene(
         say(f"{name}: retracting")
         move_tcp_through(driver, executor, above[None], False, f"calibration retract from {name}")
     return CalibrationResult(tuple(placements))
-
-
-def calibrate_episode(
-    backend: Backend,
-    executor: Executor,
-    episode: ExpertEpisode,
-    config: Config,
-    on_step: StepFn | None = None,
-) -> CalibrationResult:
-    """Guide the placement of every object of ``episode`` where its simulation had it."""
-    return calibrate_scene(
-        backend, executor, PlacementTargets.from_episode(episode), config, on_step
-    )

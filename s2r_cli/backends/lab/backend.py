@@ -161,7 +161,7 @@ class LabRealtime:
 
     @property
     def bound(self) -> RealtimeBound:
-        return self._server.options.realtime
+        return self._server.options.realtime or RealtimeBound()
 
     def reset(self) -> None:
         self._server.realtime_reset()
@@ -209,7 +209,7 @@ class LabBackend:
                 server_options = dataclasses.replace(
                     server_options, hosts=loopback_candidates(cfg.lab.host)
                 )
-            if server_options.realtime == RealtimeBound():  # not set by the caller: the config's
+            if server_options.realtime is None:  # not set by the caller: the config's
                 server_options = dataclasses.replace(server_options, realtime=realtime_bound(cfg))
             self._server = LabServer(
                 cfg.scene,

@@ -33,7 +33,7 @@ import threading
 import time
 import weakref
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
 
@@ -70,7 +70,7 @@ class LabServerOptions:
     kv (dq_d - dq)``, the structure of the real FR3's joint impedance controller.
     ``fast_tick``: :class:`LabTick` (default) or franky-sim's own ``run_once`` (the baseline of
     ``bench/bench_lab.py``). ``joint_velocity_reflex``: refuse joint commands that step faster
-    than the FR3's velocity limits and stop the motion, as the real robot does. ``realtime``: the bound; ``abort_on_violation``: stop a robot
+    than the FR3's velocity limits and stop the motion, as the real robot does. ``realtime``: the bound (``None``: the default; ``LabBackend`` takes it from ``lab.realtime_*``); ``abort_on_violation``: stop a robot
     motion that breaks it (off: only record the figures).
     ``joint_kp`` / ``joint_kv``: franky-sim's gains, except joint 7's damping, halved: its PD runs
     explicitly at 1 ms and with ``kv = 200`` the light wrist (~0.08 kg m^2 with armature) is past
@@ -88,7 +88,7 @@ class LabServerOptions:
     velocity_feedforward: bool = True
     fast_tick: bool = True
     joint_velocity_reflex: bool = True
-    realtime: RealtimeBound = field(default_factory=RealtimeBound)
+    realtime: RealtimeBound | None = None
     abort_on_violation: bool = True
     joint_kp: tuple[float, ...] = (4500.0, 4500.0, 3500.0, 3500.0, 2000.0, 2000.0, 2000.0)
     joint_kv: tuple[float, ...] = (450.0, 450.0, 350.0, 350.0, 200.0, 200.0, 100.0)

@@ -31,7 +31,7 @@ from s2r_cli.backends.lab.scene import (
     quat_xyzw_from_wxyz,
 )
 from s2r_cli.backends.lab.tick import LabTick
-from s2r_cli.backends.realtime import RealtimeMeter
+from s2r_cli.backends.realtime import RealtimeBound, RealtimeMeter
 
 #: Simulation step of franky-sim (its control loop runs one step per libfranka cycle).
 SIM_DT_S = 0.001
@@ -164,7 +164,7 @@ def server_main(conn: Connection, watch: ParentWatch) -> None:
     ticks = late = resyncs = 0
     busy_s = 0.0
     sim_t0 = float(data.time)
-    meter = RealtimeMeter(options.realtime)
+    meter = RealtimeMeter(options.realtime or RealtimeBound())
     meter.reset(t0)
     stale0 = 0
     try:

@@ -105,7 +105,6 @@ class LabTick:
         self._modes = mode_tables()
 
         self.t = float(r._BaseRobot__t)  # the robot's clock: += 0.001 per tick, as franky-sim
-        self.prev_t = float(r._BaseRobot__prev_t)
         self.ticks = 0
         self._tcp_window = {id(self.rs): 0, id(self.gs): 0}
         # -- filters (franky-sim's tracked components) --
@@ -129,20 +128,19 @@ class LabTick:
         self._Oc_obs = True
         self._tau_d = np.zeros(7)
         self._applied = np.zeros(7)
-        # -- the published state (:attr:`fields`, views of the packet's float64 image) --
+        # -- the published state (views of the packet's float64 image, by field name) --
         self._work = np.zeros(N_FLOATS)
         self._views: dict[str, F64] = {}
         o = 0
         for name, n in STATE_FLOATS:
             self._views[name] = self._work[o : o + n]
             o += n
-        self.fields: dict[str, F64] = self._views
         self._packets = Packets(self.rs, self.gs, r, self._work, self._modes, gripper_every_n)
         self._ubuf = bytearray(2048)
         #: what a real FR3 refuses of the UDP commands (stale ones, the joint velocity reflex)
         self.gate = CommandGate(self.rs, self._modes["M"].POSITION, dq_limit)
         self.refresh_static()
-        install_state_property(self.robot, self.fields)
+        install_state_property(self.robot, self._views)
 
     # -- franky-sim internals (pinned franky-sim==1.0.4; see tests/test_lab_tick.py) ----------
 
@@ -364,7 +362,6 @@ class LabTick:
             elbow is not None, self._applied, self._tau_d, np.ascontiguousarray(J), T_d, T_c,
             c is not None, self._Oc_obs, self._work, DYNAMIC_OFFSETS,
         )  # fmt: skip
-        self.prev_t = t
         self.t += 0.001
 
     # -- packets -------------------------------------------------------------------------------

@@ -215,7 +215,12 @@ def test_folder_that_is_not_a_policy_is_refused(tmp_path: Path) -> None:
         ),
         (
             {"observation.environment_state": {"type": "ENV", "shape": [6]}},
-            "type 'ENV' cannot be fed",
+            r"observation.environment_state has shape \[6\]; s2r fills task \(4\), objects \(14\), "
+            r"task,objects \(18\) values for the objects \['red', 'blue'\]",
+        ),
+        (
+            {"observation.other_env": {"type": "ENV", "shape": [4]}},
+            "input 'observation.other_env' of type 'ENV' cannot be fed",
         ),
         ({"observation.image": {"type": "VISUAL", "shape": [1, 64, 64]}}, r"expected \[3, H, W\]"),
     ],

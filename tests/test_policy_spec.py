@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -59,7 +60,10 @@ def test_parse_spec(text: str, expected: PolicySpec) -> None:
 def test_unknown_spec_lists_the_valid_forms(text: str) -> None:
     with pytest.raises(
         InputError,
-        match="unknown policy; valid forms are 'expert', 'scripted', 'lerobot:DIR' or 'ws://HOST:PORT'",
+        match=re.escape(
+            "unknown policy; valid forms are 'expert', 'scripted[:noise=M,seed=N]', "
+            "'lerobot:DIR' or 'ws://HOST:PORT'"
+        ),
     ):
         parse_spec(text)
 
@@ -185,6 +189,48 @@ def test_scripted_policy_refuses_unknown_tasks_and_missing_cubes() -> None:
         match=r"push_left_red needs the pose of object 'red'; the observation has \['blue'\]",
     ):
         policy.infer(_obs(blue=np.array([0.5, 0, 0.025, 0, 0, 0, 1.0])))
+
+
+def test_scripted_noise_spec_parses_and_refuses_bad_options() -> None:
+    assert parse_spec("scripted:noise=0.010") == PolicySpec("scripted", "noise=0.01")
+    assert str(parse_spec("scripted:noise=0.02,seed=3")) == "scripted:noise=0.02,seed=3"
+    for bad, item in (
+        ("scripted:noise=-1", "noise=-1"),
+        ("scripted:noise=x", "noise=x"),
+        ("scripted:sigma=0.1", "sigma=0.1"),
+        ("scripted:seed=1.5", "seed=1.5"),
+    ):
+        with pytest.raises(InputError, match=rf"bad option '{item}'; expected scripted:noise=M"):
+            parse_spec(bad)
+
+
+def _noisy_chunks(policy: ScriptedPolicy, episodes: int) -> list[np.ndarray]:
+    cube = np.array([0.55, 0.05, 0.025, 0, 0, 0, 1.0])
+    out = []
+    for _ in range(episodes):
+        policy.reset(CTX)
+        out.append(policy.infer(_obs(red_cube=cube))["actions"])
+    return out
+
+
+def test_scripted_noise_is_seeded_per_episode_and_only_moves_translations() -> None:
+    def planner(request: PushPlanRequest) -> np.ndarray:
+        chunk = np.zeros((request.chunk_size, 8))
+        chunk[:, 6] = 1.0
+        return chunk
+
+    a = _noisy_chunks(ScriptedPolicy(planner, 8, noise_m=0.01, seed=1), 2)
+    b = _noisy_chunks(ScriptedPolicy(planner, 8, noise_m=0.01, seed=1), 2)
+    c = _noisy_chunks(ScriptedPolicy(planner, 8, noise_m=0.01, seed=2), 1)
+    np.testing.assert_array_equal(a[0], b[0])  # same seed, same episode: same noise
+    np.testing.assert_array_equal(a[1], b[1])
+    assert not np.array_equal(a[0], a[1]) and not np.array_equal(a[0], c[0])
+    np.testing.assert_array_equal(a[0][:, 3:], np.tile([0, 0, 0, 1.0, 0], (8, 1)))
+    assert 0.003 < float(np.std(np.concatenate([x[:, :3] for x in a]))) < 0.02
+    quiet = _noisy_chunks(ScriptedPolicy(planner, 8), 1)[0]
+    np.testing.assert_array_equal(quiet[:, :3], 0.0)
+    noisy = make_policy("scripted:noise=0.005,seed=4")
+    assert noisy.metadata["noise_m"] == 0.005 and noisy.metadata["seed"] == 4
 
 
 # --- against a real expert set --------------------------------------------------------------

@@ -22,7 +22,8 @@ class ExportEpisode:
     ``(T, 8)``: ``(dx, dy, dz, qx, qy, qz, qw, g)``; ``joints`` ``(T, 7)`` rad; ``action_t_s``
     ``(T,)``: when each action started (s from episode start; gives the action rate).
     ``source_id`` identifies the source episode across runs (resume); ``source_path`` is the
-    bag or file it came from.
+    bag or file it came from. ``env_state`` ``(T, D)``: ``observation.environment_state``
+    (:mod:`s2r_cli.policy.env_state`) named by ``env_state_names``, or ``None``.
     """
 
     episode_id: int
@@ -34,6 +35,8 @@ class ExportEpisode:
     action_t_s: F64
     source_id: str
     source_path: str
+    env_state: F64 | None = None
+    env_state_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         where = f"episode {self.episode_id} ({self.source_path})"
@@ -54,6 +57,14 @@ class ExportEpisode:
                 )
             if not np.all(np.isfinite(arr)):
                 raise ExportError(f"{where}: {name} contains NaN or inf")
+        if self.env_state is not None:
+            if np.shape(self.env_state) != (n, len(self.env_state_names)):
+                raise ExportError(
+                    f"{where}: env_state has shape {np.shape(self.env_state)}, expected "
+                    f"{(n, len(self.env_state_names))}"
+                )
+            if not np.all(np.isfinite(self.env_state)):
+                raise ExportError(f"{where}: env_state contains NaN or inf")
         if np.any(np.diff(self.action_t_s) < 0):
             raise ExportError(f"{where}: action_t_s is not non-decreasing")
         if not self.images:

@@ -23,6 +23,7 @@ from s2r_cli.export.lerobot_writer import (
     write_lerobot,
 )
 from s2r_cli.export.sources import SourceEpisode, open_source
+from s2r_cli.policy.env_state import EnvStateSpec
 
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -81,6 +82,8 @@ def export_lerobot(
     image_size: int | tuple[int, int] | None = None,
     config: ExportConfig | None = None,
     progress: Callable[[ExportProgress], None] | None = None,
+    env_state: EnvStateSpec | None = None,
+    images: bool = True,
 ) -> ExportSummary:
     """Export ``source`` (session folder or expert set) to the dataset at ``out``.
 
@@ -88,7 +91,9 @@ def export_lerobot(
     size. Without ``resume`` ``out`` must not exist; with it, episodes already exported are
     skipped and the rest appended. An error while reading a source episode stops the export
     with an :class:`ExportError`-family error; the episodes saved before it stay in a dataset
-    that loads (rerun with ``resume``).
+    that loads (rerun with ``resume``). ``resume`` may append another source's episodes (an
+    expert set to a session's export, or the reverse: a co-training set) when the features
+    match. ``env_state``: write ``observation.environment_state``; ``images=False``: no camera.
     """
     t0 = time.perf_counter()
     config = config or ExportConfig()
@@ -102,7 +107,7 @@ def export_lerobot(
             f"{out}: output exists; pass --resume to append to it, or choose another --out"
         )
     require_lerobot()  # fail before reading anything
-    src = open_source(source, config)
+    src = open_source(source, config, env_state)
     entries = src.episodes()
     skipped: list[SkippedEpisode] = []
     todo: list[SourceEpisode] = []
@@ -155,6 +160,8 @@ def export_lerobot(
         image_size=image_size,
         source=src.describe(),
         on_episode=on_episode,
+        env_state=env_state,
+        images=images,
     )
     frames = sum(w.frames for w in result.written)
     return ExportSummary(

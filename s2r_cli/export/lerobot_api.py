@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from s2r_cli.errors import ExportError
 from s2r_cli.export.episode import ExportEpisode
 from s2r_cli.geometry.chunks import ACTION_NAMES
+from s2r_cli.policy.env_state import ENV_STATE_KEY
 
 ROBOT_TYPE = "fr3"
 STATE_NAMES = ("x", "y", "z", "qx", "qy", "qz", "qw", "gripper")
@@ -69,8 +70,11 @@ def quiet() -> Iterator[None]:
             ds_logging.enable_progress_bar()
 
 
-def dataset_features(cameras: Mapping[str, tuple[int, int]]) -> dict[str, dict[str, Any]]:
-    """The LeRobot feature spec: one video per camera (``(H, W)``), state, joints, action."""
+def dataset_features(
+    cameras: Mapping[str, tuple[int, int]], env_state_names: tuple[str, ...] = ()
+) -> dict[str, dict[str, Any]]:
+    """The LeRobot feature spec: one video per camera (``(H, W)``), state, joints, action, and
+    ``observation.environment_state`` when ``env_state_names`` are given."""
     feats: dict[str, dict[str, Any]] = {
         IMAGE_PREFIX + cam: {
             "dtype": "video",
@@ -82,6 +86,12 @@ def dataset_features(cameras: Mapping[str, tuple[int, int]]) -> dict[str, dict[s
     feats[STATE_KEY] = {"dtype": "float32", "shape": (8,), "names": list(STATE_NAMES)}
     feats[JOINTS_KEY] = {"dtype": "float32", "shape": (7,), "names": list(JOINT_NAMES)}
     feats[ACTION_KEY] = {"dtype": "float32", "shape": (8,), "names": list(ACTION_NAMES)}
+    if env_state_names:
+        feats[ENV_STATE_KEY] = {
+            "dtype": "float32",
+            "shape": (len(env_state_names),),
+            "names": list(env_state_names),
+        }
     return feats
 
 
@@ -112,12 +122,15 @@ def add_episode(ds: Any, ep: ExportEpisode, images: Mapping[str, NDArray[np.uint
     state = ep.state.astype(np.float32)
     joints = ep.joints.astype(np.float32)
     action = ep.action.astype(np.float32)
+    env = None if ep.env_state is None else ep.env_state.astype(np.float32)
     keys = {cam: IMAGE_PREFIX + cam for cam in images}
     for i in range(ep.n_frames):
         frame: dict[str, Any] = {key: images[cam][i] for cam, key in keys.items()}
         frame[STATE_KEY] = state[i]
         frame[JOINTS_KEY] = joints[i]
         frame[ACTION_KEY] = action[i]
+        if env is not None:
+            frame[ENV_STATE_KEY] = env[i]
         frame["task"] = ep.instruction
         ds.add_frame(frame)
     ds.save_episode()

@@ -42,6 +42,7 @@ from s2r_cli.export.lerobot_api import (
 )
 from s2r_cli.export.lerobot_api import quiet as _quiet  # the name bench/bench_export.py uses
 from s2r_cli.export.sidecar import SIDECAR_NAME, ExportSidecar
+from s2r_cli.policy.env_state import EnvStateSpec
 
 __all__ = [
     "ACTION_KEY",
@@ -136,6 +137,42 @@ def _open_existing(
     return ds, sidecar
 
 
+def _check_features(
+    sidecar: ExportSidecar, out: Path, env_state: EnvStateSpec | None, images: bool
+) -> None:
+    """Resume / co-training: this run must write the dataset's features."""
+    have, want = sidecar.env_state, None if env_state is None else str(env_state)
+    if have != want:
+        raise ExportError(
+            f"{out}: features differ: the dataset has observation.environment_state "
+            f"{have or 'none'}, this run --env-state {want or 'none'}; pass --env-state {have}"
+            if have
+            else f"{out}: features differ: the dataset has no observation.environment_state, "
+            f"this run --env-state {want}; drop --env-state"
+        )
+    if images != bool(sidecar.cameras):
+        cams = ", ".join(IMAGE_PREFIX + c for c in sorted(sidecar.cameras)) or "no images"
+        flag = "--images" if sidecar.cameras else "--no-images"
+        raise ExportError(f"{out}: features differ: the dataset has {cams}; pass {flag}")
+
+
+def _check_episode(ep: ExportEpisode, sidecar: ExportSidecar, images: bool) -> None:
+    where = f"episode {ep.episode_id} ({ep.source_path})"
+    if ep.env_state_names != sidecar.env_state_names:
+        extra = sorted(set(ep.env_state_names) - set(sidecar.env_state_names))
+        missing = sorted(set(sidecar.env_state_names) - set(ep.env_state_names))
+        raise ExportError(
+            f"{where}: features differ: observation.environment_state names "
+            f"{len(ep.env_state_names)} values, the dataset {len(sidecar.env_state_names)} "
+            f"(not in the dataset: {extra[:4] or 'none'}; missing: {missing[:4] or 'none'})"
+        )
+    if images and set(ep.images) != set(sidecar.cameras):
+        raise ExportError(
+            f"{where}: features differ: cameras {sorted(IMAGE_PREFIX + c for c in ep.images)}, "
+            f"the dataset has {sorted(IMAGE_PREFIX + c for c in sidecar.cameras)}"
+        )
+
+
 def write_lerobot(
     episodes: Iterable[ExportEpisode],
     out: Path,
@@ -146,6 +183,8 @@ def write_lerobot(
     image_size: int | tuple[int, int] | None = None,
     source: Mapping[str, Any] | None = None,
     on_episode: Callable[[WrittenEpisode], None] | None = None,
+    env_state: EnvStateSpec | None = None,
+    images: bool = True,
 ) -> WriteResult:
     """Write ``episodes`` to the LeRobot dataset at ``out``; see the module docstring.
 
@@ -153,6 +192,9 @@ def write_lerobot(
     first episode (or the dataset's own when resuming). ``source``: recorded in the sidecar.
     fps = ``config.fps`` or the first episode's action rate, rounded. Episodes whose
     ``source_id`` is already exported are skipped. Without ``resume`` ``out`` must not exist.
+    ``env_state``: the ``observation.environment_state`` the episodes carry (recorded in the
+    sidecar); ``images=False`` writes no camera feature. Resuming, possibly from another source
+    (co-training: an expert set and a session in one dataset), both must match the dataset's.
     """
     config = config or ExportConfig()
     out = Path(out)
@@ -171,6 +213,10 @@ def write_lerobot(
     with _quiet():
         if resumed:
             ds, sidecar = _open_existing(LeRobotDataset, out, repo_id, config)
+            _check_features(sidecar, out, env_state, images)
+            if source and dict(source) not in [dict(s) for s in sidecar.sources]:
+                sidecar = sidecar.model_copy(update={"sources": (*sidecar.sources, dict(source))})
+                sidecar.save(out)
         try:
             done = set(sidecar.source_ids) if sidecar else set()
             for ep in iterator:
@@ -178,11 +224,20 @@ def write_lerobot(
                     continue
                 if ds is None:
                     ds, sidecar = _create(
-                        LeRobotDataset, out, repo_id, ep, config, hw_request, source
+                        LeRobotDataset,
+                        out,
+                        repo_id,
+                        ep,
+                        config,
+                        hw_request,
+                        source,
+                        images,
+                        env_state,
                     )
                     created = True
                 assert sidecar is not None
-                frames = episode_images(ep, sidecar, hw_request)
+                _check_episode(ep, sidecar, images)
+                frames = episode_images(ep, sidecar, hw_request) if images else {}
                 index = int(ds.meta.total_episodes)
                 entry = WrittenEpisode(
                     episode_index=index,
@@ -233,6 +288,8 @@ def _create(
     config: ExportConfig,
     hw_request: tuple[int, int] | None,
     source: Mapping[str, Any] | None,
+    images: bool,
+    env_state: EnvStateSpec | None,
 ) -> tuple[Any, ExportSidecar]:
     fps = config.fps
     if fps is None:
@@ -246,12 +303,13 @@ def _create(
     cameras = {
         cam: hw_request or (int(img.shape[1]), int(img.shape[2]))
         for cam, img in first.images.items()
+        if images
     }
     out.parent.mkdir(parents=True, exist_ok=True)
     ds = LeRobotDataset.create(
         repo_id,
         fps=int(fps),
-        features=dataset_features(cameras),
+        features=dataset_features(cameras, first.env_state_names),
         root=out,
         robot_type=ROBOT_TYPE,
         use_videos=True,
@@ -265,6 +323,9 @@ def _create(
         cameras={cam: (int(hw[0]), int(hw[1])) for cam, hw in cameras.items()},
         source=dict(source or {}),
         config=config.model_dump(mode="json"),
+        env_state=None if env_state is None else str(env_state),
+        env_state_names=first.env_state_names,
+        sources=(dict(source),) if source else (),
     )
     sidecar.save(out)
     return ds, sidecar

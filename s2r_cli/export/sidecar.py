@@ -36,6 +36,12 @@ class ExportSidecar(IndexFile):
     cameras: dict[str, tuple[int, int]]  # name -> (H, W)
     source: dict[str, Any] = Field(default_factory=dict)
     config: dict[str, Any] = Field(default_factory=dict)
+    #: ``--env-state`` (``task``, ``objects``, ``task,objects``) or ``None``, and its feature
+    #: names (``task.<name>``, ``<object>.<field>``).
+    env_state: str | None = None
+    env_state_names: tuple[str, ...] = ()
+    #: Every source appended to the dataset, in order (``source`` is the first).
+    sources: tuple[dict[str, Any], ...] = ()
     #: ``WrittenEpisode`` fields of each exported episode, in dataset order.
     episodes: tuple[dict[str, Any], ...] = ()
     #: The episode being saved (written before ``save_episode``, cleared after).

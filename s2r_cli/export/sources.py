@@ -24,10 +24,11 @@ from typing import Any, Protocol
 import numpy as np
 import yaml
 
-from s2r_cli.errors import BagError, ExportError
+from s2r_cli.errors import BagError, ExportError, S2RError
 from s2r_cli.experts.expert_set import MANIFEST
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.episode import ExportEpisode
+from s2r_cli.policy.env_state import EnvStateSpec
 from s2r_cli.recording import topics as tp
 from s2r_cli.storage.session import INDEX_NAME as SESSION_INDEX
 
@@ -61,16 +62,19 @@ class Source(Protocol):
     def describe(self) -> dict[str, Any]: ...
 
 
-def open_source(path: Path, config: ExportConfig | None = None) -> Source:
-    """The session or expert set at ``path``; ExportError naming both markers otherwise."""
+def open_source(
+    path: Path, config: ExportConfig | None = None, env_state: EnvStateSpec | None = None
+) -> Source:
+    """The session or expert set at ``path``; ExportError naming both markers otherwise.
+    ``env_state``: the ``observation.environment_state`` each loaded episode carries."""
     config = config or ExportConfig()
     path = Path(path)
     if (path / SESSION_INDEX).is_file():
-        return SessionSource(path, config)
+        return SessionSource(path, config, env_state)
     if (path / MANIFEST).is_file() or (
         path.is_dir() and any((d / MANIFEST).is_file() for d in path.iterdir() if d.is_dir())
     ):
-        return ExpertSetSource(path, config)
+        return ExpertSetSource(path, config, env_state)
     what = "does not exist" if not path.exists() else "is neither a session nor an expert set"
     raise ExportError(
         f"{path}: {what}: expected {SESSION_INDEX} (a folder from s2r replay / s2r evaluate) "
@@ -109,6 +113,30 @@ def _asof(stamps: np.ndarray, ts: np.ndarray, max_staleness_s: float, topic: str
     return asof_indices(stamps, ts, max_staleness_s, topic=topic)
 
 
+def _env_state(
+    spec: EnvStateSpec | None,
+    where: str,
+    task: str,
+    object_names: tuple[str, ...],
+    object_poses: np.ndarray | None,
+    n: int,
+) -> tuple[np.ndarray | None, tuple[str, ...]]:
+    """``(rows (n, D), names)`` of the environment state; ``object_poses`` ``(n, n_obj, 7)`` at
+    the action starts, ``None`` where the source recorded none."""
+    if spec is None:
+        return None, ()
+    if spec.objects and (object_poses is None or not object_names):
+        raise ExportError(
+            f"{where}: --env-state {spec} needs recorded object poses ({tp.OBJECTS}), and this "
+            "source has none (a real cell does not know them); use --env-state task"
+        )
+    try:
+        rows = spec.rows(task, object_poses if spec.objects else None)
+    except S2RError as exc:
+        raise ExportError(f"{where}: {exc}") from None
+    return np.tile(rows, (n // len(rows), 1)), tuple(spec.names(object_names))
+
+
 # -------------------------------------------------------------------------------------- session
 
 
@@ -117,16 +145,20 @@ class SessionSource:
 
     kind = "session"
 
-    def __init__(self, path: Path, config: ExportConfig) -> None:
+    def __init__(
+        self, path: Path, config: ExportConfig, env_state: EnvStateSpec | None = None
+    ) -> None:
         from s2r_cli.storage.session import Session
 
         self.path = Path(path)
         self.config = config
+        self.env_state = env_state
         session = Session.open(self.path)  # SessionError naming the file and field if invalid
         self.session_kind = session.info.kind
         self.camera = _camera_name(config, session.info.config)
         self._entries: list[SourceEpisode] = []
         self._instructions: dict[str, str] = {}
+        self._tasks: dict[str, str] = {}
         for e in session.entries.values():
             start = e.t_start_unix
             source_id = (
@@ -155,6 +187,7 @@ class SessionSource:
                 )
             )
             self._instructions[source_id] = e.instruction
+            self._tasks[source_id] = e.task
 
     def episodes(self) -> list[SourceEpisode]:
         return list(self._entries)
@@ -201,6 +234,12 @@ class SessionSource:
         instruction = str(
             bag.metadata.get("instruction") or self._instructions.get(entry.source_id) or ""
         )
+        poses = None
+        if self.env_state is not None and len(bag.object_t_s) and bag.object_names:
+            i_obj = _asof(bag.object_t_s, t, i_bound, f"{where}: {tp.OBJECTS}")
+            poses = bag.object_poses[i_obj]
+        task = str(bag.metadata.get("task") or self._tasks.get(entry.source_id) or "")
+        env, env_names = _env_state(self.env_state, where, task, bag.object_names, poses, len(t))
         return ExportEpisode(
             episode_id=entry.episode_id,
             instruction=instruction,
@@ -211,6 +250,8 @@ class SessionSource:
             action_t_s=t - bag.t_start_s,
             source_id=entry.source_id,
             source_path=where,
+            env_state=env,
+            env_state_names=env_names,
         )
 
 
@@ -222,11 +263,14 @@ class ExpertSetSource:
 
     kind = "expert set"
 
-    def __init__(self, path: Path, config: ExportConfig) -> None:
+    def __init__(
+        self, path: Path, config: ExportConfig, env_state: EnvStateSpec | None = None
+    ) -> None:
         from s2r_cli.experts.expert_set import load_expert_set
 
         self.path = Path(path)
         self.config = config
+        self.env_state = env_state
         self.expert_set = load_expert_set(self.path)
         if not self.expert_set.images:
             raise ExportError(
@@ -265,6 +309,14 @@ class ExpertSetSource:
             )
         bound = self.config.max_state_staleness_s
         idx = _asof(ep.t_s, ep.action_t_s, bound, f"{entry.path}: measured sim path (t_s)")
+        env, env_names = _env_state(
+            self.env_state,
+            str(entry.path),
+            ep.task,
+            ep.object_names,
+            ep.object_poses[idx],
+            len(idx),
+        )
         return ExportEpisode(
             episode_id=ep.episode_id,
             instruction=ep.instruction,
@@ -275,4 +327,6 @@ class ExpertSetSource:
             action_t_s=np.asarray(ep.action_t_s, dtype=np.float64).copy(),
             source_id=entry.source_id,
             source_path=str(entry.path),
+            env_state=env,
+            env_state_names=env_names,
         )

@@ -16,7 +16,10 @@ Observation mapping: a visual feature ``observation.images.<name>`` is fed from
 ``observation.image``) from the main camera ``observation/image``; ``observation.state`` (8,)
 from ``observation/state`` and ``observation.joints`` (7,) from ``observation/joints`` (the
 features ``s2r export-lerobot`` writes). Images of another size than the policy's are resized
-(bilinear).
+(bilinear). ``observation.environment_state`` (ENV) is filled as ``s2r export-lerobot
+--env-state`` writes it (:mod:`s2r_cli.policy.env_state`): its size tells the layout (task 4,
+objects 7 per object of ``scene.cubes``, or both), the task comes from the episode context (or
+the prompt), the object poses from ``observation/object_poses/<name>`` (sim, lab).
 
 torch and lerobot are imported only when a folder is loaded: a robot-side install without the
 ``lerobot`` extra can still use every other policy.
@@ -35,9 +38,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.errors import PolicyError
+from s2r_cli.errors import PolicyError, S2RError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext
+from s2r_cli.policy.env_state import ENV_STATE_KEY, EnvStateSpec, layouts, spec_for_size
 
 log = logging.getLogger(__name__)
 
@@ -61,11 +65,37 @@ _EXPECTED = (
 _INSTALL_HINT = "install the 'lerobot' extra: pip install 's2r[lerobot]' (or make install)"
 
 
-def read_policy_config(folder: Path) -> dict[str, Any]:
+DEFAULT_OBJECT_NAMES = ("red", "blue")
+
+
+def env_state_spec(
+    folder: Path, config: Mapping[str, Any], object_names: tuple[str, ...]
+) -> EnvStateSpec | None:
+    """The layout of the policy's ``observation.environment_state`` (``None``: it has none);
+    :class:`PolicyError` in one line when its size fits no layout s2r fills."""
+    inputs = config.get("input_features") or {}
+    feature = inputs.get(ENV_STATE_KEY) if isinstance(inputs, dict) else None
+    if feature is None:
+        return None
+    shape = feature.get("shape") if isinstance(feature, dict) else None
+    size = shape[0] if isinstance(shape, list) and len(shape) == 1 else None
+    spec = spec_for_size(size, len(object_names)) if isinstance(size, int) else None
+    if spec is None:
+        raise PolicyError(
+            f"lerobot:{folder}: {ENV_STATE_KEY} has shape {shape}; s2r fills "
+            f"{layouts(len(object_names))} values for the objects {list(object_names)}"
+        )
+    return spec
+
+
+def read_policy_config(
+    folder: Path, object_names: tuple[str, ...] = DEFAULT_OBJECT_NAMES
+) -> dict[str, Any]:
     """``config.json`` of a policy folder, checked for what s2r can drive, without importing torch.
 
     Raises :class:`PolicyError` naming the folder when it is not a LeRobot policy folder, when
-    its action dimension is not 8, or when it needs inputs s2r does not provide.
+    its action dimension is not 8, or when it needs inputs s2r does not provide (an environment
+    state whose size fits no layout for ``object_names`` included).
     """
     if not folder.is_dir():
         raise PolicyError(f"lerobot:{folder}: not a folder; {_EXPECTED}")
@@ -105,11 +135,12 @@ def read_policy_config(folder: Path) -> dict[str, Any]:
                 raise PolicyError(
                     f"lerobot:{folder}: state input {key!r} of shape {fshape} cannot be fed; s2r feeds {expected}"
                 )
-        else:
+        elif not (ftype == "ENV" and key == ENV_STATE_KEY):
             raise PolicyError(
                 f"lerobot:{folder}: input {key!r} of type {ftype!r} cannot be fed; s2r provides "
-                "VISUAL (camera images) and STATE (observation.state) inputs"
+                f"VISUAL (camera images), STATE (observation.state) and ENV ({ENV_STATE_KEY}) inputs"
             )
+    env_state_spec(folder, config, object_names)
     return config
 
 
@@ -142,8 +173,17 @@ def postprocess_actions(raw: NDArray[np.float64], what: str) -> NDArray[np.float
 class LeRobotPolicy:
     """A loaded LeRobot policy with its processors. Build it with :func:`load_lerobot_policy`."""
 
-    def __init__(self, folder: Path, config: dict[str, Any], device: str | None = None) -> None:
+    def __init__(
+        self,
+        folder: Path,
+        config: dict[str, Any],
+        device: str | None = None,
+        object_names: tuple[str, ...] = DEFAULT_OBJECT_NAMES,
+    ) -> None:
         self.folder = folder
+        self._object_names = object_names
+        self._env = env_state_spec(folder, config, object_names)
+        self._task: str | None = None
         try:
             import torch
             from lerobot.configs.policies import PreTrainedConfig
@@ -196,6 +236,7 @@ class LeRobotPolicy:
             "action_dim": protocol.ACTION_DIM,
             "chunk_size": _chunk_size(config),
             "device": str(cfg.device),
+            "env_state": None if self._env is None else str(self._env),
         }
 
     @property
@@ -204,6 +245,7 @@ class LeRobotPolicy:
 
     def reset(self, context: EpisodeContext | None = None) -> None:
         self._policy.reset()  # clears observation history (Diffusion) and action queues
+        self._task = None if context is None else context.task
 
     def close(self) -> None:
         pass
@@ -230,7 +272,26 @@ class LeRobotPolicy:
             )  # writable for torch
         for key, request_key in self._state_inputs.items():
             frame[key] = np.asarray(obs[request_key], dtype=np.float32)
+        if self._env is not None:
+            frame[ENV_STATE_KEY] = self._env_vector(obs)
         return frame
+
+    def _env_vector(self, obs: Mapping[str, Any]) -> NDArray[np.float32]:
+        assert self._env is not None
+        task = self._task
+        if task is None:  # a client that never resets: the prompt names the task
+            task = EpisodeContext.from_prompt(str(obs.get(protocol.PROMPT_KEY, ""))).task
+        poses = protocol.object_poses_of(obs)
+        if self._env.objects and not poses:
+            raise PolicyError(
+                f"lerobot:{self.folder}: {ENV_STATE_KEY} ({self._env}) needs the object poses "
+                f"(observation/object_poses/<name>); only the sim and lab backends know them"
+            )
+        try:
+            vec = self._env.vector(task, self._object_names, poses)
+        except S2RError as exc:
+            raise PolicyError(f"lerobot:{self.folder}: {exc}") from None
+        return vec.astype(np.float32)
 
     def _resize(self, batch: dict[str, Any]) -> None:
         torch = self._torch
@@ -289,8 +350,13 @@ def _has_step(folder: Path, registry_name: str) -> bool:
     return any(isinstance(s, dict) and s.get("registry_name") == registry_name for s in steps)
 
 
-def load_lerobot_policy(folder: str | Path, device: str | None = None) -> LeRobotPolicy:
-    """Load ``folder`` (checked first by :func:`read_policy_config`, without torch)."""
+def load_lerobot_policy(
+    folder: str | Path,
+    device: str | None = None,
+    object_names: tuple[str, ...] = DEFAULT_OBJECT_NAMES,
+) -> LeRobotPolicy:
+    """Load ``folder`` (checked first by :func:`read_policy_config`, without torch).
+    ``object_names``: the world's objects, in the order of the environment state."""
     path = Path(folder).expanduser()
-    config = read_policy_config(path)
-    return LeRobotPolicy(path, config, device=device)
+    config = read_policy_config(path, object_names)
+    return LeRobotPolicy(path, config, device=device, object_names=object_names)

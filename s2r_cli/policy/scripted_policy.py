@@ -9,6 +9,12 @@ The planning itself is the scripted expert's (:class:`s2r_cli.experts.scripted.S
 reach-behind, descend, push, retract schedule, asked for the next chunk from the current state
 (:func:`expert_planner`). With the cube where the expert episode had it and the TCP at the start
 pose, its first chunk is the expert's first chunk.
+
+``noise_m`` > 0 (``scripted:noise=0.01``) adds Gaussian noise of that standard deviation (m) to
+each action's ``dx, dy, dz``: a policy family of graded skill for ranking studies. The noise is
+seeded: the ``n``-th episode of a task since the policy was built draws from
+``(seed, task index, n)``, so the same evaluation run gets the same noise (a resumed evaluation
+counts its episodes from 0 again).
 """
 
 from __future__ import annotations
@@ -90,23 +96,47 @@ def expert_planner(config: Config | None = None) -> PushPlanner:
 class ScriptedPolicy:
     """Asks ``planner`` for a chunk at every request."""
 
-    def __init__(self, planner: PushPlanner, chunk_size: int = DEFAULT_CHUNK_SIZE) -> None:
+    def __init__(
+        self,
+        planner: PushPlanner,
+        chunk_size: int = DEFAULT_CHUNK_SIZE,
+        noise_m: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        if not noise_m >= 0.0:
+            raise PolicyError(f"scripted policy: noise {noise_m!r} m, expected >= 0")
         self._planner = planner
         self._chunk_size = chunk_size
+        self._noise_m = float(noise_m)
+        self._seed = int(seed)
+        self._episodes: dict[str, int] = {}
+        self._rng = np.random.default_rng(self._seed)
         self._context: EpisodeContext | None = None
         self._t = 0
 
     @property
     def metadata(self) -> dict[str, Any]:
-        return {
+        md: dict[str, Any] = {
             "policy": "scripted",
             "action_dim": protocol.ACTION_DIM,
             "chunk_size": self._chunk_size,
             "needs": ["object_poses"],
         }
+        if self._noise_m:
+            md.update(noise_m=self._noise_m, seed=self._seed)
+        return md
 
     def reset(self, context: EpisodeContext | None = None) -> None:
         self._context, self._t = context, 0
+        if context is not None:
+            from s2r_cli.tasks import TASK_NAMES
+
+            n = self._episodes.get(context.task, 0)
+            self._episodes[context.task] = n + 1
+            index = (
+                TASK_NAMES.index(context.task) if context.task in TASK_NAMES else len(TASK_NAMES)
+            )
+            self._rng = np.random.default_rng([self._seed, index, n])
 
     def infer(self, obs: Mapping[str, Any]) -> dict[str, Any]:
         if self._context is None:
@@ -133,6 +163,9 @@ class ScriptedPolicy:
         chunk = protocol.check_actions(
             np.asarray(self._planner(request), dtype=np.float64), what="scripted planner"
         )
+        if self._noise_m:
+            chunk = chunk.copy()
+            chunk[:, :3] += self._rng.normal(0.0, self._noise_m, size=(len(chunk), 3))
         self._t += 1
         return {"actions": chunk}
 

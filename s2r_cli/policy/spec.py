@@ -4,6 +4,8 @@ Valid forms:
 
 * ``expert`` — the chunks of the matching expert episode (needs the expert set);
 * ``scripted`` — the closed-loop pusher reading object poses (sim / lab);
+  ``scripted:noise=0.01[,seed=N]`` adds seeded Gaussian noise to each action's translation
+  (standard deviation in metres per action and axis): a graded policy family;
 * ``lerobot:DIR`` — a LeRobot pretrained policy folder;
 * ``ws://HOST:PORT`` (or ``wss://``) — a policy server.
 
@@ -30,8 +32,8 @@ class PolicySpec:
     arg: str = ""
 
     def __str__(self) -> str:
-        if self.kind == "lerobot":
-            return f"lerobot:{self.arg}"
+        if self.kind in ("lerobot", "scripted") and self.arg:
+            return f"{self.kind}:{self.arg}"
         return self.arg if self.kind == "ws" else self.kind
 
 
@@ -54,7 +56,33 @@ class PolicyResources:
     api_key: str | None = field(default=None, repr=False)  # never printed
 
 
-VALID_FORMS = ("expert", "scripted", "lerobot:DIR", "ws://HOST:PORT")
+VALID_FORMS = ("expert", "scripted[:noise=M,seed=N]", "lerobot:DIR", "ws://HOST:PORT")
+
+
+def scripted_options(spec: str, arg: str) -> tuple[float, int]:
+    """``(noise_m, seed)`` of ``scripted:noise=M[,seed=N]``; :class:`InputError` in one line."""
+    noise, seed = 0.0, 0
+    expected = "expected scripted:noise=M[,seed=N] (M metres per action, >= 0; N an integer)"
+    for item in arg.split(","):
+        key, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            if key.strip() == "noise":
+                noise = float(value)
+                if not (noise >= 0.0 and noise < 1.0):
+                    raise ValueError
+            elif key.strip() == "seed":
+                seed = int(value)
+            else:
+                raise ValueError
+        except ValueError:
+            raise InputError(f"--policy {spec!r}: bad option {item!r}; {expected}") from None
+    return noise, seed
+
+
+def _scripted_arg(noise: float, seed: int) -> str:
+    return f"noise={noise:g}" + (f",seed={seed}" if seed else "")
 
 
 def parse_spec(spec: str) -> PolicySpec:
@@ -62,6 +90,9 @@ def parse_spec(spec: str) -> PolicySpec:
     text = spec.strip()
     if text in ("expert", "scripted"):
         return PolicySpec(text)
+    if text.startswith("scripted:"):
+        noise, seed = scripted_options(spec, text[len("scripted:") :])
+        return PolicySpec("scripted", _scripted_arg(noise, seed))
     if text.startswith("lerobot:"):
         folder = text[len("lerobot:") :]
         if not folder:
@@ -89,13 +120,18 @@ def _build_scripted(spec: PolicySpec, res: PolicyResources) -> Policy:
     from s2r_cli.policy.scripted_policy import ScriptedPolicy, expert_planner
 
     config = res.config if res.config is not None else Config()
-    return ScriptedPolicy(expert_planner(config), chunk_size=config.expert.k_actions)
+    noise, seed = scripted_options(str(spec), spec.arg) if spec.arg else (0.0, 0)
+    return ScriptedPolicy(
+        expert_planner(config), chunk_size=config.expert.k_actions, noise_m=noise, seed=seed
+    )
 
 
 def _build_lerobot(spec: PolicySpec, res: PolicyResources) -> Policy:
     from s2r_cli.policy.lerobot_policy import load_lerobot_policy
 
-    return load_lerobot_policy(spec.arg, device=res.device)
+    config = res.config if res.config is not None else Config()
+    names = tuple(c.name for c in config.scene.cubes)
+    return load_lerobot_policy(spec.arg, device=res.device, object_names=names)
 
 
 def _build_ws(spec: PolicySpec, res: PolicyResources) -> Policy:

@@ -34,7 +34,7 @@ def evaluate(
         typer.Option(
             "--policy",
             "-p",
-            help="expert | scripted | lerobot:DIR | ws://HOST:PORT",
+            help="expert | scripted[:noise=M,seed=N] | lerobot:DIR | ws://HOST:PORT",
             show_default=False,
         ),
     ],

@@ -12,6 +12,7 @@ from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console, progres
 from s2r_cli.errors import InputError
 from s2r_cli.export import export_lerobot as export_engine
 from s2r_cli.export.exporter import ExportProgress
+from s2r_cli.policy.env_state import parse_env_state
 
 
 def _image_size(spec: str | None) -> tuple[int, int] | None:
@@ -56,6 +57,17 @@ def export_lerobot(
     image_size: Annotated[
         str | None, typer.Option(help="Output image size HxW (default: as recorded).")
     ] = None,
+    env_state: Annotated[
+        str | None,
+        typer.Option(
+            "--env-state",
+            help="Write observation.environment_state: task (one-hot over the four tasks), "
+            "objects (each object's pose, sim/lab only) or task,objects.",
+        ),
+    ] = None,
+    images: Annotated[
+        bool, typer.Option("--images/--no-images", help="Write the camera images.")
+    ] = True,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -63,14 +75,20 @@ def export_lerobot(
 
     Frames are taken at action boundaries: images, observation.state (TCP pose + gripper),
     observation.joints, and the action (dx dy dz qx qy qz qw g); task = the instruction.
+    --resume may append another source (co-training: a session onto an expert set's export)
+    when the features match.
 
     Examples:
 
       s2r export-lerobot runs/lab_01 --out datasets/lab_01 --repo-id local/lab_01
 
       s2r export-lerobot experts_img --out datasets/sim --repo-id local/sim --image-size 224x224
+
+      s2r export-lerobot experts_img --out datasets/sim_state --repo-id local/sim_state \
+        --env-state task,objects --no-images
     """
     cfg = build_config(config, set_)
+    env = parse_env_state(env_state)
     size = _image_size(image_size)
     with progress() as bar:
         job = bar.add_task("export", total=None, status="")
@@ -85,7 +103,7 @@ def export_lerobot(
 
         summary = export_engine(
             source, out, repo_id, resume=resume, include_failures=include_failures, image_size=size,
-            config=cfg.export, progress=on_progress,
+            config=cfg.export, progress=on_progress, env_state=env, images=images,
         )  # fmt: skip
     table = Table(title=f"export-lerobot -> {summary.out}", title_justify="left")
     for col in ("", "this run", "dataset total"):

@@ -1,0 +1,121 @@
+"""``observation.environment_state``: the task and the object poses, for policies without language.
+
+LeRobot's trainable policies (ACT, Diffusion) take no instruction, so on the four-task set they
+cannot know which cube to push. ``s2r export-lerobot --env-state`` writes this vector and
+``lerobot:DIR`` fills the same one at inference. Layout, in this order:
+
+* ``task``: a one-hot over :data:`s2r_cli.tasks.TASK_NAMES` (``push_left_red``,
+  ``push_left_blue``, ``push_right_red``, ``push_right_blue``), 4 values;
+* ``objects``: each object's pose ``x y z qx qy qz qw`` (base frame, m) in ``object_names``
+  order (the order of ``scene.cubes``), 7 values per object. Privileged: only worlds that know
+  the poses (sim, lab) have it.
+
+Nothing here imports torch or lerobot.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from s2r_cli.errors import InputError, choices
+
+F64 = NDArray[np.float64]
+
+ENV_STATE_KEY = "observation.environment_state"
+PARTS = ("task", "objects")
+POSE_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw")
+
+
+def _task_names() -> tuple[str, ...]:
+    from s2r_cli.tasks import TASK_NAMES  # tasks imports the config: not at import time
+
+    return TASK_NAMES
+
+
+@dataclass(frozen=True)
+class EnvStateSpec:
+    """Which parts the vector holds (``task`` first, then ``objects``)."""
+
+    task: bool
+    objects: bool
+
+    def __str__(self) -> str:
+        return ",".join(p for p, on in zip(PARTS, (self.task, self.objects), strict=True) if on)
+
+    def size(self, n_objects: int) -> int:
+        return (len(_task_names()) if self.task else 0) + (7 * n_objects if self.objects else 0)
+
+    def names(self, object_names: Sequence[str]) -> list[str]:
+        """The feature's ``names``: ``task.<name>`` then ``<object>.<field>``."""
+        out = [f"task.{t}" for t in _task_names()] if self.task else []
+        if self.objects:
+            out += [f"{o}.{f}" for o in object_names for f in POSE_FIELDS]
+        return out
+
+    def rows(self, task: str, object_poses: F64 | None) -> F64:
+        """``(T, size)`` vectors of one episode: ``object_poses`` ``(T, n_obj, 7)`` (``None``
+        when ``objects`` is off: then one row)."""
+        n = 1 if object_poses is None else len(object_poses)
+        parts: list[F64] = []
+        if self.task:
+            parts.append(np.tile(task_one_hot(task), (n, 1)))
+        if self.objects:
+            if object_poses is None:
+                raise InputError(f"environment state {self}: no object poses")
+            parts.append(np.asarray(object_poses, dtype=np.float64).reshape(n, -1))
+        return np.concatenate(parts, axis=1)
+
+    def vector(
+        self, task: str, object_names: Sequence[str], poses: Mapping[str, F64] | None
+    ) -> F64:
+        """One vector from the task and the poses by object name (inference)."""
+        stacked = None
+        if self.objects:
+            if poses is None or any(n not in poses for n in object_names):
+                have = sorted(poses or {})
+                raise InputError(
+                    f"environment state {self}: needs the poses of {list(object_names)}, "
+                    f"the observation has {have}"
+                )
+            stacked = np.stack([np.asarray(poses[n], dtype=np.float64)[:7] for n in object_names])
+        return self.rows(task, None if stacked is None else stacked[None])[0]
+
+
+def parse_env_state(text: str | None) -> EnvStateSpec | None:
+    """``task``, ``objects`` or ``task,objects`` (``None`` or empty: no environment state)."""
+    if text is None or not text.strip():
+        return None
+    wanted = [p.strip() for p in text.split(",") if p.strip()]
+    bad = [p for p in wanted if p not in PARTS]
+    if bad or len(set(wanted)) != len(wanted):
+        raise InputError(
+            f"--env-state {text!r}: expected task, objects or task,objects (parts {choices(PARTS)})"
+        )
+    return EnvStateSpec(task="task" in wanted, objects="objects" in wanted)
+
+
+def task_one_hot(task: str) -> F64:
+    names = _task_names()
+    if task not in names:
+        raise InputError(f"environment state: unknown task {task!r}; tasks: {choices(names)}")
+    out = np.zeros(len(names))
+    out[names.index(task)] = 1.0
+    return out
+
+
+def spec_for_size(size: int, n_objects: int) -> EnvStateSpec | None:
+    """The layout of a vector of ``size`` values in a world of ``n_objects`` (None: none fits)."""
+    for spec in (EnvStateSpec(True, False), EnvStateSpec(False, True), EnvStateSpec(True, True)):
+        if spec.size(n_objects) == size:
+            return spec
+    return None
+
+
+def layouts(n_objects: int) -> str:
+    """``task (4), objects (14), task,objects (18)``: the sizes s2r fills, for messages."""
+    specs = (EnvStateSpec(True, False), EnvStateSpec(False, True), EnvStateSpec(True, True))
+    return ", ".join(f"{s} ({s.size(n_objects)})" for s in specs)

@@ -7,3 +7,13 @@ seed: 0
 realtime_min_sim_wall: 0.5
 realtime_window_ms: 500
 max_missed_commands: 20
+physics:
+  cube_friction:
+  - 0.5
+  - 0.005
+  - 0.0001
+  table_friction:
+  - 0.5
+  - 0.005
+  - 0.0001
+  cube_mass_kg: 0.1

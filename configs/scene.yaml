@@ -5,10 +5,7 @@ table_x_m:
 table_y_m:
 - -0.7
 - 0.7
-table_friction: 0.5
 cube_size_m: 0.05
-cube_mass_kg: 0.1
-cube_friction: 0.5
 cubes:
 - name: red
   rgba:

@@ -131,7 +131,7 @@ def test_lab_scene_compiles_with_cubes_table_camera() -> None:
         assert model.jnt_type[jid] == mujoco.mjtJoint.mjJNT_FREE
         bid = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, cube.name)
         assert data.xpos[bid][2] == pytest.approx(CUBE_Z)
-        assert model.body_mass[bid] == pytest.approx(cfg.scene.cube_mass_kg)
+        assert model.body_mass[bid] == pytest.approx(cfg.lab.physics.cube_mass_kg)
     table = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "table")
     assert data.geom_xpos[table][2] + model.geom_size[table][2] == pytest.approx(0.0)  # top at z=0
     cam = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)

@@ -71,14 +71,13 @@ class CubeConfig(_Section):
 
 
 class SceneConfig(_Section):
-    """Table, cubes. World origin = robot base on the table top (z = 0)."""
+    """Table, cubes: the geometry both worlds share. World origin = robot base on the table top
+    (z = 0). Their physics is per world: ``sim.physics`` (PyBullet, what ``s2r identify`` fits)
+    and ``lab.physics`` (MuJoCo, the stand-in for reality, never fitted)."""
 
     table_x_m: tuple[float, float] = (-0.2, 1.0)
     table_y_m: tuple[float, float] = (-0.7, 0.7)
-    table_friction: float = Field(0.5, gt=0)
     cube_size_m: float = Field(0.05, gt=0)
-    cube_mass_kg: float = Field(0.1, gt=0)
-    cube_friction: float = Field(0.5, gt=0)
     cubes: tuple[CubeConfig, ...] = (
         CubeConfig(name="red", rgba=(0.85, 0.1, 0.1, 1.0)),
         CubeConfig(name="blue", rgba=(0.1, 0.2, 0.85, 1.0)),
@@ -143,12 +142,70 @@ class ExpertConfig(_Section):
         return self
 
 
+class SimPhysicsConfig(_Section):
+    """The PyBullet world's contact physics: what ``s2r identify`` fits.
+
+    Bullet combines a contact pair's coefficients by multiplying them: cube-table sliding
+    friction is ``cube_lateral_friction * table_lateral_friction`` (0.25 with the defaults),
+    cube-finger ``cube_lateral_friction * finger_lateral_friction``. Spinning friction resists
+    the cube's rotation about the contact normal (m, a torsional lever arm), rolling friction its
+    rolling. ``contact_stiffness_n_m`` / ``contact_damping``: ``None`` = Bullet's rigid contact;
+    set both for a soft contact. ``cube_*_damping``: Bullet's velocity damping of the cube
+    body; ``None`` leaves Bullet's own default.
+    """
+
+    cube_lateral_friction: float = Field(0.5, ge=0, le=5)
+    cube_spinning_friction: float = Field(0.0, ge=0, le=1)
+    cube_rolling_friction: float = Field(0.0, ge=0, le=1)
+    cube_restitution: float = Field(0.0, ge=0, le=1)
+    cube_mass_kg: float = Field(0.1, gt=0, le=10)
+    cube_linear_damping: float | None = Field(None, ge=0, le=10)
+    cube_angular_damping: float | None = Field(None, ge=0, le=10)
+    table_lateral_friction: float = Field(0.5, ge=0, le=5)
+    finger_lateral_friction: float = Field(1.0, ge=0, le=5, description="the Panda URDF's value")
+    contact_stiffness_n_m: float | None = Field(None, gt=0)
+    contact_damping: float | None = Field(None, gt=0)
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        if (self.contact_stiffness_n_m is None) != (self.contact_damping is None):
+            checks.raise_problems(
+                [
+                    "sim.physics.contact_stiffness_n_m and sim.physics.contact_damping: "
+                    "expected both set (a soft contact) or both null (rigid)"
+                ]
+            )
+        return self
+
+
+class LabPhysicsConfig(_Section):
+    """The lab's MuJoCo physics: the stand-in for the real cell, which identification never
+    writes. Friction is MuJoCo's triple (sliding, torsional m, rolling m); MuJoCo combines a
+    pair by taking the larger coefficient, so cube-table sliding friction is 0.5 with the
+    defaults (PyBullet's product of the same numbers is 0.25)."""
+
+    cube_friction: tuple[float, float, float] = (0.5, 0.005, 0.0001)
+    table_friction: tuple[float, float, float] = (0.5, 0.005, 0.0001)
+    cube_mass_kg: float = Field(0.1, gt=0, le=10)
+
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        bad = [
+            f"lab.physics.{key}={value!r}: expected (sliding, torsional, rolling), each >= 0"
+            for key in ("cube_friction", "table_friction")
+            if min(value := getattr(self, key)) < 0 or not all(math.isfinite(v) for v in value)
+        ]
+        checks.raise_problems(bad)
+        return self
+
+
 class SimConfig(_Section):
     """PyBullet physics and control."""
 
     time_step_s: float = Field(1.0 / 240.0, gt=0)
     control_rate_hz: float = Field(100.0, gt=0)
     solver_iterations: int = Field(50, ge=1)
+    physics: SimPhysicsConfig = SimPhysicsConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Self:
@@ -172,6 +229,7 @@ class LabConfig(_Section):
     max_missed_commands: int = Field(
         20, ge=1, description="consecutive 1 ms cycles without a client command"
     )
+    physics: LabPhysicsConfig = LabPhysicsConfig()
 
 
 class RecordingConfig(_Section):

@@ -218,6 +218,7 @@ class LabBackend:
                 initial_width_m=cfg.robot.gripper_open_width_m,
                 extras=extras,
                 options=server_options,
+                physics=cfg.lab.physics,
             )
             self.server_start_s = self._server.start_s
             self._renderer.init(self._server.xml)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from s2r_cli.config import CameraConfig, SceneConfig
+from s2r_cli.config import CameraConfig, LabPhysicsConfig, SceneConfig
 
 Vec3 = tuple[float, float, float]
 
@@ -67,8 +67,10 @@ def add_lab_scene(
     scene_cfg: SceneConfig,
     camera_cfg: CameraConfig,
     extras: LabSceneExtras = LabSceneExtras(),
+    physics: LabPhysicsConfig = LabPhysicsConfig(),
 ) -> None:
-    """Append the table, the cubes and the camera to a franky-sim MJCF scene (before start)."""
+    """Append the table, the cubes and the camera to a franky-sim MJCF scene (before start);
+    their contact physics is ``physics`` (the config's ``lab.physics``)."""
     if len(extras.cube_park_xy_m) < len(scene_cfg.cubes):
         raise ValueError(
             f"cube_park_xy_m has {len(extras.cube_park_xy_m)} entries for "
@@ -89,7 +91,7 @@ def add_lab_scene(
         pos=_fmt(((x0 + x1) / 2, (y0 + y1) / 2, -h / 2)),
         size=_fmt(((x1 - x0) / 2, (y1 - y0) / 2, h / 2)),
         rgba=_fmt(extras.table_rgba),
-        friction=_fmt((scene_cfg.table_friction, 0.005, 0.0001)),
+        friction=_fmt(physics.table_friction),
     )
 
     half = scene_cfg.cube_size_m / 2
@@ -102,9 +104,9 @@ def add_lab_scene(
             name=f"{cube.name}_geom",
             type="box",
             size=_fmt((half, half, half)),
-            mass=f"{scene_cfg.cube_mass_kg:.9g}",
+            mass=f"{physics.cube_mass_kg:.9g}",
             rgba=_fmt(cube.rgba),
-            friction=_fmt((scene_cfg.cube_friction, 0.005, 0.0001)),
+            friction=_fmt(physics.cube_friction),
             condim=str(extras.cube_condim),
         )
 

@@ -42,7 +42,7 @@ import numpy as np
 from s2r_cli.backends.lab.child_process import spawn_child, stop_child
 from s2r_cli.backends.lab.scene import LabSceneExtras
 from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
-from s2r_cli.config import CameraConfig, SceneConfig
+from s2r_cli.config import CameraConfig, LabPhysicsConfig, SceneConfig
 from s2r_cli.errors import BackendError
 from s2r_cli.geometry.pose import check_pose
 
@@ -141,6 +141,7 @@ class LabServer:
         initial_width_m: float = 0.08,
         extras: LabSceneExtras = LabSceneExtras(),
         options: LabServerOptions = LabServerOptions(),
+        physics: LabPhysicsConfig = LabPhysicsConfig(),
     ) -> None:
         if not options.hosts:
             options = dataclasses.replace(options, hosts=loopback_candidates())
@@ -157,6 +158,7 @@ class LabServer:
                 (
                     scene_cfg,
                     camera_cfg,
+                    physics,
                     extras,
                     tuple(float(v) for v in initial_q),
                     float(initial_width_m),

@@ -99,7 +99,7 @@ def add_velocity_feedforward(robot: Any) -> None:
 def server_main(conn: Connection, watch: ParentWatch) -> None:
     logging.getLogger("franky_sim").setLevel(logging.ERROR)
     try:
-        scene_cfg, camera_cfg, extras, initial_q, initial_width_m, options = conn.recv()
+        scene_cfg, camera_cfg, physics, extras, initial_q, initial_width_m, options = conn.recv()
         import mujoco
         from franky_sim import SimulationServer
         from franky_sim.mujoco_simulator import MujocoSimulator
@@ -114,7 +114,7 @@ def server_main(conn: Connection, watch: ParentWatch) -> None:
         )
         if options.velocity_feedforward and not options.fast_tick:
             add_velocity_feedforward(robot)
-        add_lab_scene(sim.scene, sim.worldbody, scene_cfg, camera_cfg, extras)
+        add_lab_scene(sim.scene, sim.worldbody, scene_cfg, camera_cfg, extras, physics)
         xml = ET.tostring(sim.scene, encoding="unicode")
         server = SimulationServer(sim, hostname_candidates=list(options.hosts))
         server.init()

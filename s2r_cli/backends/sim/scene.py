@@ -13,13 +13,14 @@ Everything here runs once per backend; episodes reset the loaded scene instead o
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 import pybullet_data
 
 from s2r_cli.backends.sim.quiet_pybullet import p
+from s2r_cli.config import SimPhysicsConfig
 from s2r_cli.errors import ConfigError
 
 Vec3 = tuple[float, float, float]
@@ -50,9 +51,9 @@ class SimSceneParams:
     within ``waypoint_tolerance_rad`` (``goal_tolerance_rad`` for the last waypoint of a path);
     after ``waypoint_timeout_s`` of simulated time the driver moves on and counts a timeout.
 
-    Friction: Bullet multiplies the two bodies' coefficients, so the effective cube-table
-    coefficient is ``cube_friction * table_friction`` (0.25 with the defaults) and cube-finger
-    is ``cube_friction * 1.0`` (the Panda URDF's finger friction).
+    Contact physics (friction, mass, restitution, damping, contact stiffness) is ``physics``,
+    the config's ``sim.physics`` (see :class:`~s2r_cli.config.SimPhysicsConfig`: Bullet
+    multiplies a pair's friction coefficients).
     """
 
     # physics
@@ -87,14 +88,12 @@ class SimSceneParams:
     table_y_m: tuple[float, float] = (-0.7, 0.7)
     table_thickness_m: float = 0.05
     table_height_m: float = 0.75
-    table_friction: float = 0.5
     table_rgba: RGBA = (0.72, 0.62, 0.5, 1.0)
     # cubes
     cube_names: tuple[str, ...] = ("red", "blue")
     cube_rgba: tuple[RGBA, ...] = ((0.85, 0.1, 0.1, 1.0), (0.1, 0.2, 0.85, 1.0))
     cube_size_m: float = 0.05
-    cube_mass_kg: float = 0.1
-    cube_friction: float = 0.5
+    physics: SimPhysicsConfig = field(default_factory=SimPhysicsConfig)
     #: Where each cube is parked after loading and on a reset that does not place it.
     cube_park_xy_m: tuple[tuple[float, float], ...] = ((0.5, 0.25), (0.5, -0.25))
     # camera (base frame)
@@ -117,8 +116,7 @@ class SimSceneParams:
             "waypoint_tolerance_rad", "goal_tolerance_rad", "waypoint_timeout_s",
             "cartesian_step_m", "cartesian_step_rad", "gripper_force_n", "gripper_speed_m_s",
             "gripper_tolerance_m", "gripper_timeout_s", "tcp_offset_m", "table_thickness_m",
-            "table_height_m", "table_friction", "cube_size_m", "cube_mass_kg", "cube_friction",
-            "camera_fov_deg", "camera_near_m",
+            "table_height_m", "cube_size_m", "camera_fov_deg", "camera_near_m",
         )  # fmt: skip
         for key in positive:
             need(
@@ -230,7 +228,8 @@ def build_scene(
         p.GEOM_BOX, halfExtents=half, rgbaColor=list(params.table_rgba), physicsClientId=cid
     )
     table = p.createMultiBody(0.0, t_col, t_vis, centre, physicsClientId=cid)
-    p.changeDynamics(table, -1, lateralFriction=params.table_friction, physicsClientId=cid)
+    phys = params.physics
+    p.changeDynamics(table, -1, lateralFriction=phys.table_lateral_friction, physicsClientId=cid)
 
     robot = p.loadURDF(
         f"{data}/{params.urdf}",
@@ -257,6 +256,10 @@ def build_scene(
         p.changeDynamics(
             robot, j, jointLowerLimit=float(lo), jointUpperLimit=float(hi), physicsClientId=cid
         )
+    for j in fingers:
+        p.changeDynamics(
+            robot, j, lateralFriction=phys.finger_lateral_friction, physicsClientId=cid
+        )
 
     cubes: dict[str, int] = {}
     h = params.cube_size_m / 2
@@ -267,10 +270,35 @@ def build_scene(
         c_vis = p.createVisualShape(
             p.GEOM_BOX, halfExtents=[h, h, h], rgbaColor=list(rgba), physicsClientId=cid
         )
-        body = p.createMultiBody(params.cube_mass_kg, c_col, c_vis, [x, y, h], physicsClientId=cid)
-        p.changeDynamics(body, -1, lateralFriction=params.cube_friction, physicsClientId=cid)
+        body = p.createMultiBody(phys.cube_mass_kg, c_col, c_vis, [x, y, h], physicsClientId=cid)
+        apply_cube_physics(cid, body, phys)
         cubes[name] = body
     return SceneIds(robot, table, floor, cubes, arm, fingers, hand)
+
+
+def apply_cube_physics(cid: int, body: int, phys: SimPhysicsConfig) -> None:
+    """Write a cube's contact physics into the engine (at build, and when a fit changes it)."""
+    extra: dict[str, float] = {}
+    if phys.contact_stiffness_n_m is not None and phys.contact_damping is not None:
+        extra = {
+            "contactStiffness": phys.contact_stiffness_n_m,
+            "contactDamping": phys.contact_damping,
+        }
+    if phys.cube_linear_damping is not None:
+        extra["linearDamping"] = phys.cube_linear_damping
+    if phys.cube_angular_damping is not None:
+        extra["angularDamping"] = phys.cube_angular_damping
+    p.changeDynamics(
+        body,
+        -1,
+        mass=phys.cube_mass_kg,
+        lateralFriction=phys.cube_lateral_friction,
+        spinningFriction=phys.cube_spinning_friction,
+        rollingFriction=phys.cube_rolling_friction,
+        restitution=phys.cube_restitution,
+        physicsClientId=cid,
+        **extra,
+    )
 
 
 def camera_matrices(params: SimSceneParams) -> tuple[list[float], list[float]]:

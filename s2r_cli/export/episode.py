@@ -17,7 +17,7 @@ F64 = NDArray[np.float64]
 class ExportEpisode:
     """One episode as LeRobot frames: frame ``i`` is the moment action ``i`` starts.
 
-    ``images``: camera name -> ``(T, H, W, 3)`` uint8 RGB; ``state`` ``(T, 8)``: measured TCP pose
+    ``images``: camera name -> ``(T, H, W, 3)`` uint8 RGB (empty: an export without images); ``state`` ``(T, 8)``: measured TCP pose
     ``(x, y, z, qx, qy, qz, qw)`` in the base frame + measured gripper width (m); ``action``
     ``(T, 8)``: ``(dx, dy, dz, qx, qy, qz, qw, g)``; ``joints`` ``(T, 7)`` rad; ``action_t_s``
     ``(T,)``: when each action started (s from episode start; gives the action rate).
@@ -67,8 +67,6 @@ class ExportEpisode:
                 raise ExportError(f"{where}: env_state contains NaN or inf")
         if np.any(np.diff(self.action_t_s) < 0):
             raise ExportError(f"{where}: action_t_s is not non-decreasing")
-        if not self.images:
-            raise ExportError(f"{where}: no camera images")
         for cam, img in self.images.items():
             if not cam.replace("_", "").isalnum():
                 raise ExportError(f"{where}: camera name {cam!r} must be letters, digits or _")

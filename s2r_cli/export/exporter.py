@@ -107,7 +107,7 @@ def export_lerobot(
             f"{out}: output exists; pass --resume to append to it, or choose another --out"
         )
     require_lerobot()  # fail before reading anything
-    src = open_source(source, config, env_state)
+    src = open_source(source, config, env_state, images)
     entries = src.episodes()
     skipped: list[SkippedEpisode] = []
     todo: list[SourceEpisode] = []

@@ -63,10 +63,14 @@ class Source(Protocol):
 
 
 def open_source(
-    path: Path, config: ExportConfig | None = None, env_state: EnvStateSpec | None = None
+    path: Path,
+    config: ExportConfig | None = None,
+    env_state: EnvStateSpec | None = None,
+    images: bool = True,
 ) -> Source:
     """The session or expert set at ``path``; ExportError naming both markers otherwise.
-    ``env_state``: the ``observation.environment_state`` each loaded episode carries."""
+    ``env_state``: the ``observation.environment_state`` each loaded episode carries;
+    ``images=False``: an expert set without images is accepted (and none are loaded)."""
     config = config or ExportConfig()
     path = Path(path)
     if (path / SESSION_INDEX).is_file():
@@ -74,7 +78,7 @@ def open_source(
     if (path / MANIFEST).is_file() or (
         path.is_dir() and any((d / MANIFEST).is_file() for d in path.iterdir() if d.is_dir())
     ):
-        return ExpertSetSource(path, config, env_state)
+        return ExpertSetSource(path, config, env_state, images)
     what = "does not exist" if not path.exists() else "is neither a session nor an expert set"
     raise ExportError(
         f"{path}: {what}: expected {SESSION_INDEX} (a folder from s2r replay / s2r evaluate) "
@@ -264,15 +268,20 @@ class ExpertSetSource:
     kind = "expert set"
 
     def __init__(
-        self, path: Path, config: ExportConfig, env_state: EnvStateSpec | None = None
+        self,
+        path: Path,
+        config: ExportConfig,
+        env_state: EnvStateSpec | None = None,
+        images: bool = True,
     ) -> None:
         from s2r_cli.experts.expert_set import load_expert_set
 
         self.path = Path(path)
         self.config = config
         self.env_state = env_state
+        self.with_images = images
         self.expert_set = load_expert_set(self.path)
-        if not self.expert_set.images:
+        if images and not self.expert_set.images:
             raise ExportError(
                 f"{self.path}: expert set has no camera images; regenerate it with "
                 "s2r generate-experts --images"
@@ -301,8 +310,8 @@ class ExpertSetSource:
         return {"kind": self.kind, "path": str(self.path.resolve()), "seed": self.expert_set.seed}
 
     def load(self, entry: SourceEpisode) -> ExportEpisode:
-        ep = self.expert_set.load(entry.episode_id, with_images=True)
-        if ep.images is None:
+        ep = self.expert_set.load(entry.episode_id, with_images=self.with_images)
+        if self.with_images and ep.images is None:
             raise ExportError(
                 f"{entry.path}: episode {entry.episode_id} has no images; regenerate the expert set "
                 "with s2r generate-experts --images"
@@ -320,7 +329,7 @@ class ExpertSetSource:
         return ExportEpisode(
             episode_id=ep.episode_id,
             instruction=ep.instruction,
-            images={self.camera: ep.images},
+            images={self.camera: ep.images} if ep.images is not None else {},
             state=np.column_stack([ep.T_base_tcp[idx], ep.gripper_width_m[idx]]),
             action=ep.chunks.reshape(-1, 8).copy(),
             joints=ep.q_rad[idx].copy(),

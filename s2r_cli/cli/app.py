@@ -118,6 +118,7 @@ def _register() -> None:
         export,
         gap_report,
         generate,
+        rank_agreement,
         replay,
         serve,
     )
@@ -130,6 +131,7 @@ def _register() -> None:
         "serve-policy": serve.serve_policy,
         "export-lerobot": export.export_lerobot,
         "gap-report": gap_report.gap_report,
+        "rank-agreement": rank_agreement.rank_agreement,
     }
     for name, command in commands.items():
         app.command(name, help=help_text(command.__doc__))(command)

@@ -1,0 +1,346 @@
+"""The policy-level sim-to-lab experiment (issue 11): data, training, evaluation, ranking.
+
+Stages, each a subprocess of s2r's own CLI or of ``lerobot-train`` (no training loop here):
+
+1. ``experts_train``   generate-experts --images (sim), the training scenes
+   ``experts_state``   generate-experts without images, more episodes for the state policy
+   ``experts_eval``    generate-experts on another seed: the held-out scenes of ``--policy expert``
+2. ``replay_lab``      replay the training experts on the lab (the real dataset)
+3. ``export_*``        export-lerobot: sim state (``--env-state task,objects --no-images``), lab
+                       vision (``--env-state task``), sim vision, co-train (sim, then --resume
+                       with the lab session)
+4. ``train_*``         lerobot-train, ACT, sizes from the knobs
+5. ``eval_*``          s2r evaluate on sim and lab, ``--trials`` per task (4 tasks), held-out seed
+6. ``rank``            s2r rank-agreement over every policy evaluated on both worlds
+7. ``table``           the transfer table (Wilson 95 % CIs) as Markdown + JSON
+
+Every stage writes ``OUT/stages/NAME.json`` (command, wall time) when it finishes; a rerun skips
+finished stages (and s2r's own ``--resume`` continues an interrupted one). Run outputs stay
+under ``OUT`` (git-ignored ``runs/``). Example (CPU-sized, the run of docs/results.md)::
+
+    nice -n 19 python experiments/policy_transfer.py --out runs/transfer
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+PY = sys.executable
+LEROBOT_TRAIN = str(Path(sys.executable).parent / "lerobot-train")
+ROWS = ("state_sim", "vision_sim", "vision_lab", "vision_cotrain")
+REQUIRED_ROWS = ("state_sim", "vision_lab")
+
+
+def s2r(*args: str) -> list[str]:
+    return [PY, "-m", "s2r_cli", *args]
+
+
+class Runner:
+    def __init__(self, out: Path, dry: bool) -> None:
+        self.out = out
+        self.dry = dry
+        (out / "stages").mkdir(parents=True, exist_ok=True)
+        self.log = out / "stages" / "log.txt"
+
+    def marker(self, name: str) -> Path:
+        return self.out / "stages" / f"{name}.json"
+
+    def done(self, name: str) -> bool:
+        return self.marker(name).is_file()
+
+    def stage(self, name: str, *commands: list[str], retries: int = 1) -> None:
+        """Run ``commands`` in order unless ``name`` finished before; ``retries``: how often the
+        last command is rerun while it fails (an evaluation whose lab episodes were aborted)."""
+        if self.done(name):
+            print(f"[skip] {name}", flush=True)
+            return
+        t0 = time.time()
+        for i, cmd in enumerate(commands):
+            attempts = retries if i == len(commands) - 1 else 1
+            for attempt in range(attempts):
+                print(f"[run ] {name}: {' '.join(cmd)}", flush=True)
+                if self.dry:
+                    break
+                with self.log.open("a") as log:
+                    log.write(f"\n=== {name} ({attempt + 1}/{attempts}): {' '.join(cmd)}\n")
+                    log.flush()
+                    rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
+                if rc == 0 and not _has_aborted(cmd):
+                    break
+                print(f"[warn] {name}: exit {rc} (attempt {attempt + 1}/{attempts})", flush=True)
+            else:
+                raise SystemExit(f"{name}: failed; see {self.log}")
+        if not self.dry:
+            self.marker(name).write_text(
+                json.dumps(
+                    {"commands": [" ".join(c) for c in commands], "wall_s": time.time() - t0},
+                    indent=1,
+                )
+            )
+        print(f"[done] {name} ({time.time() - t0:.0f} s)", flush=True)
+
+
+def _has_aborted(cmd: list[str]) -> bool:
+    """Whether the session a replay/evaluate command wrote still holds aborted episodes."""
+    if "--out" not in cmd or not any(c in cmd for c in ("replay", "evaluate")):
+        return False
+    index = Path(cmd[cmd.index("--out") + 1]) / "session.json"
+    if not index.is_file():
+        return False
+    episodes = json.loads(index.read_text()).get("episodes", [])
+    return any(e.get("status") == "aborted" for e in episodes)
+
+
+def camera_set(args: argparse.Namespace) -> list[str]:
+    h, w = args.image_size.split("x")
+    return ["--set", f"camera.height={h}", "--set", f"camera.width={w}"]
+
+
+def act_args(args: argparse.Namespace, vision: bool) -> list[str]:
+    dim = args.vision_dim if vision else args.state_dim
+    out = [
+        "--policy.type=act",
+        f"--policy.device={args.device}",
+        "--policy.push_to_hub=false",
+        "--policy.chunk_size=8",
+        "--policy.n_action_steps=8",
+        f"--policy.dim_model={dim}",
+        f"--policy.n_heads={max(1, dim // 32)}",
+        f"--policy.dim_feedforward={dim * 4}",
+        f"--policy.n_encoder_layers={args.layers}",
+        "--policy.n_decoder_layers=1",
+        f"--policy.optimizer_lr={args.lr}",
+        f"--policy.optimizer_lr_backbone={args.lr}",
+        f"--batch_size={args.vision_batch if vision else args.state_batch}",
+        f"--steps={args.vision_steps if vision else args.state_steps}",
+        f"--num_workers={args.num_workers}",
+        "--log_freq=100",
+        "--wandb.enable=false",
+        "--dataset.video_backend=pyav",
+        f"--seed={args.seed}",
+    ]
+    if args.device == "cpu" or args.offline:
+        out.append("--policy.pretrained_backbone_weights=null")
+    return out
+
+
+def checkpoint(out: Path, row: str) -> Path:
+    return out / "train" / row / "checkpoints" / "last" / "pretrained_model"
+
+
+def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None:
+    name = f"train_{row}"
+    if run.done(name):
+        print(f"[skip] {name}", flush=True)
+        return
+    out_dir = run.out / "train" / row
+    shutil.rmtree(out_dir, ignore_errors=True)  # an interrupted run restarts (lerobot-train
+    # refuses an existing --output_dir without --resume)
+    steps = args.vision_steps if row.startswith("vision") else args.state_steps
+    run.stage(
+        name,
+        [
+            LEROBOT_TRAIN,
+            *act_args(args, row.startswith("vision")),
+            f"--dataset.repo_id=local/{dataset}",
+            f"--dataset.root={run.out / 'datasets' / dataset}",
+            f"--output_dir={out_dir}",
+            f"--job_name={row}",
+            f"--save_freq={steps}",
+        ],
+    )
+
+
+def policies(run: Runner, args: argparse.Namespace) -> dict[str, list[str]]:
+    """Name -> the ``--policy`` arguments of ``s2r evaluate``."""
+    out: dict[str, list[str]] = {
+        "expert": ["--policy", "expert", "--experts", str(run.out / "experts_eval")]
+    }
+    for noise in args.noise:
+        out[f"scripted_{noise:g}"] = ["--policy", f"scripted:noise={noise:g}"]
+    for row in args.rows:
+        out[f"act_{row}"] = ["--policy", f"lerobot:{checkpoint(run.out, row)}"]
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", type=Path, default=Path("runs/transfer"))
+    p.add_argument("--rows", default=",".join(REQUIRED_ROWS), help=f"of {','.join(ROWS)}")
+    p.add_argument("--experts-per-task", type=int, default=10, help="with images; replayed on lab")
+    p.add_argument("--state-experts-per-task", type=int, default=25, help="no images (state ACT)")
+    p.add_argument("--trials", type=int, default=5, help="evaluation trials per task (4 tasks)")
+    p.add_argument("--noise", default="0.003,0.006,0.01", help="scripted noise levels (m)")
+    p.add_argument("--image-size", default="96x96", help="camera HxW everywhere")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--offline", action="store_true", help="no ImageNet backbone weights")
+    p.add_argument("--state-steps", type=int, default=3000)
+    p.add_argument("--vision-steps", type=int, default=1500)
+    p.add_argument("--state-dim", type=int, default=128)
+    p.add_argument("--vision-dim", type=int, default=128)
+    p.add_argument("--layers", type=int, default=2)
+    p.add_argument("--state-batch", type=int, default=32)
+    p.add_argument("--vision-batch", type=int, default=8)
+    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--num-workers", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-seed", type=int, default=7, help="held-out evaluation scenes")
+    p.add_argument("--worlds", default="sim,lab")
+    p.add_argument("--dry-run", action="store_true", help="print the commands only")
+    args = p.parse_args(argv)
+    args.rows = [r for r in args.rows.split(",") if r]
+    args.noise = [float(n) for n in args.noise.split(",") if n]
+    bad = [r for r in args.rows if r not in ROWS]
+    if bad:
+        p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("LP_NUM_THREADS", "1")
+    os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    out: Path = args.out
+    run = Runner(out, args.dry_run)
+    cam = camera_set(args)
+    (out / "args.json").write_text(json.dumps({k: str(v) for k, v in vars(args).items()}, indent=1))
+
+    # 1. experts
+    n = str(args.experts_per_task)
+    run.stage(
+        "experts_train",
+        s2r("generate-experts", "-n", n, "--images", "--seed", str(args.seed), "--resume",
+            "--out", str(out / "experts_train"), *cam),
+    )  # fmt: skip
+    if "state_sim" in args.rows:
+        run.stage(
+            "experts_state",
+            s2r("generate-experts", "-n", str(args.state_experts_per_task), "--resume",
+                "--seed", str(args.seed + 1), "--out", str(out / "experts_state"), *cam),
+        )  # fmt: skip
+    run.stage(
+        "experts_eval",
+        s2r("generate-experts", "-n", str(args.trials), "--seed", str(args.seed + 1000),
+            "--resume", "--out", str(out / "experts_eval"), *cam),
+    )  # fmt: skip
+
+    # 2-4. datasets and training, required rows first
+    ds = out / "datasets"
+    if "state_sim" in args.rows:
+        run.stage(
+            "export_sim_state",
+            s2r("export-lerobot", str(out / "experts_state"), "--out", str(ds / "sim_state"),
+                "--repo-id", "local/sim_state", "--env-state", "task,objects", "--no-images",
+                "--resume"),
+        )  # fmt: skip
+        train(run, args, "state_sim", "sim_state")
+    lab_rows = [r for r in args.rows if r in ("vision_lab", "vision_cotrain")]
+    if lab_rows:
+        run.stage(
+            "replay_lab",
+            s2r("replay", "--experts", str(out / "experts_train"), "--backend", "lab",
+                "--out", str(out / "replay_lab"), "--resume", *cam),
+            retries=3,
+        )  # fmt: skip
+    vision = ["--env-state", "task", "--image-size", args.image_size, "--resume"]
+    if "vision_lab" in args.rows:
+        run.stage(
+            "export_lab_vision",
+            s2r("export-lerobot", str(out / "replay_lab"), "--out", str(ds / "lab_vision"),
+                "--repo-id", "local/lab_vision", *vision),
+        )  # fmt: skip
+        train(run, args, "vision_lab", "lab_vision")
+    if "vision_sim" in args.rows:
+        run.stage(
+            "export_sim_vision",
+            s2r("export-lerobot", str(out / "experts_train"), "--out", str(ds / "sim_vision"),
+                "--repo-id", "local/sim_vision", *vision),
+        )  # fmt: skip
+        train(run, args, "vision_sim", "sim_vision")
+    if "vision_cotrain" in args.rows:
+        cot = ["--out", str(ds / "cotrain_vision"), "--repo-id", "local/cotrain_vision"]
+        run.stage(
+            "export_cotrain_vision",
+            s2r("export-lerobot", str(out / "experts_train"), *cot, *vision),
+            s2r("export-lerobot", str(out / "replay_lab"), *cot, *vision),
+        )
+        train(run, args, "vision_cotrain", "cotrain_vision")
+
+    # 5. evaluation: the trained policies first, then the reference family
+    pols = policies(run, args)
+    order = [k for k in pols if k.startswith("act_")] + [
+        k for k in pols if not k.startswith("act_")
+    ]
+    worlds = [w for w in args.worlds.split(",") if w]
+    for name in order:
+        for world in worlds:
+            run.stage(
+                f"eval_{name}_{world}",
+                s2r("evaluate", *pols[name], "--backend", world, "--trials", str(args.trials),
+                    "--seed", str(args.eval_seed), "--device", args.device,
+                    "--out", str(out / "eval" / f"{name}_{world}"), "--resume", *cam),
+                retries=3,
+            )  # fmt: skip
+
+    # 6-7. ranking and table
+    if set(worlds) >= {"sim", "lab"} and not args.dry_run:
+        pairs = []
+        for name in order:
+            pairs += [
+                "--pair",
+                f"{name}={out / 'eval' / f'{name}_sim'}:{out / 'eval' / f'{name}_lab'}",
+            ]
+        write_table(out, order, worlds)
+        shutil.rmtree(out / "ranking", ignore_errors=True)
+        subprocess.check_call(s2r("rank-agreement", *pairs, "--out", str(out / "ranking")))
+    return 0
+
+
+def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def write_table(out: Path, order: list[str], worlds: list[str]) -> None:
+    rows: list[dict[str, Any]] = []
+    for name in order:
+        row: dict[str, Any] = {"policy": name}
+        for world in worlds:
+            f = out / "eval" / f"{name}_{world}" / "evaluation.json"
+            if not f.is_file():
+                continue
+            overall = json.loads(f.read_text())["overall"]
+            k, n = int(overall["successes"]), int(overall["trials"])
+            row[world] = {"successes": k, "trials": n, "ci95": wilson(k, n)}
+        marker = out / "stages" / f"train_{name.removeprefix('act_')}.json"
+        if marker.is_file():
+            row["train_wall_s"] = json.loads(marker.read_text())["wall_s"]
+        rows.append(row)
+    (out / "transfer_table.json").write_text(json.dumps(rows, indent=1))
+    lines = ["| policy | " + " | ".join(worlds) + " |", "|---|" + "---|" * len(worlds)]
+    for row in rows:
+        cells = []
+        for world in worlds:
+            r = row.get(world)
+            cells.append(
+                "—"
+                if r is None
+                else f"{r['successes']}/{r['trials']} [{100 * r['ci95'][0]:.0f}–{100 * r['ci95'][1]:.0f} %]"
+            )
+        lines.append(f"| {row['policy']} | " + " | ".join(cells) + " |")
+    (out / "transfer_table.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -19,7 +19,7 @@ install: $(STAMP) $(OPENPI_STAMP)
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q -e '.[lerobot,dev]'
+	$(BIN)/python -m pip install -q -e '.[lerobot,dev,ray]'
 	touch $(STAMP)
 
 openpi-client: $(OPENPI_STAMP)

@@ -66,6 +66,10 @@ class ExportError(S2RError):
     """A dataset export failed."""
 
 
+class ClusterError(S2RError):
+    """A Ray cluster could not be reached, lost the work, or the ``ray`` extra is missing."""
+
+
 def choices(options: Iterable[object]) -> str:
     """Format valid options for an error message: ``'a', 'b' or 'c'``."""
     items = [repr(str(o)) for o in options]

@@ -1,14 +1,17 @@
-"""The execution layer (``s2r_cli.parallel``): in this process and on a local pool."""
+"""The execution layer (``s2r_cli.parallel``): in this process, on a local pool, on Ray."""
 
 from __future__ import annotations
 
 import os
+import socket
+import sys
 
 import parallel_work as work
 import pytest
+from ray_head import free_port, ray_head_fixture  # noqa: F401 (the fixture ray_head)
 
-from s2r_cli.errors import InputError
-from s2r_cli.parallel import ParallelSpec, run_unordered
+from s2r_cli.errors import ClusterError, InputError
+from s2r_cli.parallel import ParallelSpec, ray_connect, run_unordered
 
 
 def test_one_worker_runs_here_init_once_then_each_item_in_order():
@@ -48,3 +51,64 @@ def test_closing_the_generator_early_stops_the_pool():
 def test_bad_worker_count_is_one_line():
     with pytest.raises(InputError, match=r"--workers 0: expected a positive integer"):
         run_unordered(ParallelSpec(workers=0), work.init, (0,), work.add_offset, [1])
+
+
+# --- Ray ------------------------------------------------------------------------------------
+
+
+def test_ray_runs_every_item_as_a_task_with_init_once_per_worker(ray_head):
+    spec = ParallelSpec(ray_address=ray_head.address)
+    items = list(range(20))
+    out = list(run_unordered(spec, work.init, (1000,), work.add_offset, items))
+    assert sorted(r[0] for r in out) == [x + 1000 for x in items]
+    assert os.getpid() not in {r[1] for r in out}
+    assert {r[2] for r in out} == {1}  # each worker process ran init once for all its tasks
+    again = list(run_unordered(spec, work.init, (2000,), work.add_offset, [1, 2]))
+    assert sorted(r[0] for r in again) == [2001, 2002]  # another init: run anew
+
+
+def test_ray_raises_the_tasks_own_exception(ray_head):
+    spec = ParallelSpec(ray_address=ray_head.address)
+    with pytest.raises(ValueError, match="item 3: refused"):
+        list(run_unordered(spec, work.init, (0,), work.fail_on_three, range(6)))
+
+
+def test_unreachable_ray_head_is_one_line_naming_the_address():
+    port = free_port()  # nothing listens there
+    with pytest.raises(ClusterError) as err:
+        run_unordered(
+            ParallelSpec(ray_address=f"127.0.0.1:{port}"), work.init, (0,), work.add_offset, [1]
+        )
+    assert str(err.value) == (
+        f"--ray 127.0.0.1:{port}: cannot reach the Ray head (connection refused); "
+        "start one with `ray start --head` or pass its HOST:PORT"
+    )
+
+
+def test_a_silent_listener_is_not_a_ray_head(monkeypatch):
+    monkeypatch.setattr(ray_connect, "PROBE_TIMEOUT_S", 0.5)
+    with socket.socket() as silent:  # accepts connections, never says a word
+        silent.bind(("127.0.0.1", 0))
+        silent.listen(1)
+        address = f"127.0.0.1:{silent.getsockname()[1]}"
+        with pytest.raises(ClusterError) as err:
+            run_unordered(ParallelSpec(ray_address=address), work.init, (0,), work.add_offset, [1])
+    assert str(err.value) == (
+        f"--ray {address}: cannot reach the Ray head (no answer within 0.5 s); "
+        "start one with `ray start --head` or pass its HOST:PORT"
+    )
+
+
+def test_missing_ray_extra_says_how_to_install_it(monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # ``import ray`` raises ImportError
+    with pytest.raises(ClusterError) as err:
+        run_unordered(ParallelSpec(ray_address="auto"), work.init, (0,), work.add_offset, [1])
+    assert str(err.value) == (
+        "--ray auto: the Ray engine needs the optional ray extra: pip install 's2r[ray]'"
+    )
+
+
+@pytest.mark.parametrize("address", ["localhost", "host:port", ":6379", "h:0"])
+def test_a_malformed_address_is_one_line(address):
+    with pytest.raises(InputError, match="expected 'auto' or HOST:PORT of the Ray head"):
+        ray_connect.split_address(address)

@@ -1,7 +1,9 @@
 """``s2r generate-experts``: scripted push experts executed in PyBullet, one file per episode.
 
-Work is split by episode id (see :mod:`s2r_cli.experts.expert_set`); each worker process owns one
-PyBullet world and writes finished episodes itself (atomically), the parent keeps the manifest.
+Work is split by episode id (see :mod:`s2r_cli.experts.expert_set`) and run through
+:mod:`s2r_cli.parallel` (this process, a local pool or a Ray cluster); each worker owns one
+PyBullet world and returns finished episodes, and the parent alone writes them (atomically,
+byte-deterministic) and keeps the manifest, so the files do not depend on where they ran.
 An episode is planned, executed and judged; a failed attempt resamples the scene from the
 episode's own random stream, up to ``expert.max_attempts`` times, and only successful episodes
 are saved.
@@ -9,9 +11,8 @@ are saved.
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -36,6 +37,7 @@ from s2r_cli.experts.expert_set import (
 )
 from s2r_cli.experts.scripted import ScriptedPusher
 from s2r_cli.geometry.kinematics import FR3Kinematics
+from s2r_cli.parallel import ParallelSpec, run_unordered
 from s2r_cli.recording.trace import TraceRecorder
 from s2r_cli.tasks import Task, judge_success, sample_scene
 
@@ -161,54 +163,32 @@ class ExpertGenerator:
         )
 
 
-# --- worker processes -------------------------------------------------------------------------
+# --- workers (this process, a local pool, or Ray: s2r_cli.parallel) ---------------------------
 
 _WORKER: ExpertGenerator | None = None
-_WORKER_ARGS: tuple[Path, int] | None = None
+_WORKER_SEED: int | None = None
+
+EpisodeResult = tuple[ExpertEpisode | None, EpisodeOutcome]
 
 
-def _worker_init(config_json: str, images: bool, out: str, seed: int) -> None:
-    global _WORKER, _WORKER_ARGS
+def _worker_init(config_json: str, images: bool, seed: int) -> None:
+    global _WORKER, _WORKER_SEED
+    _worker_close()
     _WORKER = ExpertGenerator(Config.model_validate_json(config_json), images)
-    _WORKER_ARGS = (Path(out), seed)
+    _WORKER_SEED = seed
 
 
-def _worker_run(spec: EpisodeSpec) -> EpisodeOutcome:
-    assert _WORKER is not None and _WORKER_ARGS is not None
-    out, seed = _WORKER_ARGS
-    ep, outcome = _WORKER.generate(spec, seed)
-    if ep is not None:
-        save_episode(out / episode_filename(spec.episode_id), ep, __version__)
-    return outcome
+def _worker_run(spec: EpisodeSpec) -> EpisodeResult:
+    """One episode, returned to the parent (which writes it): no shared filesystem needed."""
+    assert _WORKER is not None and _WORKER_SEED is not None
+    return _WORKER.generate(spec, _WORKER_SEED)
 
 
-def _run_serial(
-    config: Config, images: bool, out: Path, seed: int, specs: list[EpisodeSpec]
-) -> Iterator[EpisodeOutcome]:
-    gen = ExpertGenerator(config, images)
-    try:
-        for spec in specs:
-            ep, outcome = gen.generate(spec, seed)
-            if ep is not None:
-                save_episode(out / episode_filename(spec.episode_id), ep, __version__)
-            yield outcome
-    finally:
-        gen.close()
-
-
-def _run_pool(
-    config: Config, images: bool, out: Path, seed: int, specs: list[EpisodeSpec], workers: int
-) -> Iterator[EpisodeOutcome]:
-    ctx = mp.get_context("spawn")
-    pool = ctx.Pool(workers, _worker_init, (config.model_dump_json(), images, str(out), seed))
-    try:
-        yield from pool.imap_unordered(_worker_run, specs)
-        pool.close()
-    except BaseException:
-        pool.terminate()
-        raise
-    finally:
-        pool.join()
+def _worker_close() -> None:
+    global _WORKER
+    if _WORKER is not None:
+        _WORKER.close()
+        _WORKER = None
 
 
 # --- the engine entry point ---------------------------------------------------------------------
@@ -267,11 +247,13 @@ def generate_expert_set(
     overwrite: bool = False,
     on_outcome: Callable[[EpisodeOutcome], None] | None = None,
     on_start: Callable[[int, int], None] | None = None,
+    ray_address: str | None = None,
 ) -> GenerationSummary:
     """Generate (or continue) an expert set in ``out``. ``on_start(total, already_done)`` and
-    ``on_outcome`` feed a progress display."""
-    if workers < 1:
-        raise InputError(f"--workers {workers}: expected a positive integer")
+    ``on_outcome`` feed a progress display. ``workers`` local processes, or the Ray cluster at
+    ``ray_address`` ("auto" or HOST:PORT); the files are the same either way."""
+    engine = ParallelSpec(workers, ray_address)
+    engine.check()
     specs = episode_specs(tasks, n_per_task, shard)
     base = Manifest(
         s2r_version=__version__,
@@ -298,14 +280,10 @@ def generate_expert_set(
         on_start(len(specs), len(done))
     t0 = time.perf_counter()
     outcomes: list[EpisodeOutcome] = []
-    runner = (
-        _run_serial(config, images, out, seed, todo)
-        if workers == 1 or len(todo) <= 1
-        else _run_pool(config, images, out, seed, todo, min(workers, len(todo)))
-    )
-    for outcome in runner:
-        outcomes.append(outcome)
-        if outcome.success:
+
+    def record(ep: ExpertEpisode | None, outcome: EpisodeOutcome) -> None:
+        if ep is not None:
+            save_episode(out / episode_filename(outcome.episode_id), ep, __version__)
             entries[outcome.episode_id] = ManifestEntry(
                 episode_id=outcome.episode_id,
                 task=outcome.task,
@@ -313,9 +291,20 @@ def generate_expert_set(
                 success=True,
                 attempts=outcome.attempts,
             )
+        outcomes.append(outcome)
         write_manifest(False)
         if on_outcome is not None:
             on_outcome(outcome)
+
+    init_args = (config.model_dump_json(), images, seed)
+    results = run_unordered(engine, _worker_init, init_args, _worker_run, todo)
+    try:
+        for ep, outcome in results:
+            record(ep, outcome)
+    finally:
+        if isinstance(results, Generator):
+            results.close()  # stops the workers now on an error or Ctrl-C
+        _worker_close()  # the in-process engine's world, if it ran here
     write_manifest(True)
     return GenerationSummary(
         out,

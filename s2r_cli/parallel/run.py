@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
-from s2r_cli.errors import InputError
 from s2r_cli.parallel.local import run_pool, run_serial
 from s2r_cli.parallel.spec import ParallelSpec
 
@@ -25,11 +24,15 @@ def run_unordered(
     ``init`` and ``fn`` are module-level functions (they are imported by name in the workers);
     each worker calls ``init(*init_args)`` once before its first item. ``init_args`` must be
     picklable (a config as a JSON string, say). Without Ray, one worker or a single item runs
-    in this process; otherwise a local ``spawn`` pool of ``spec.workers`` processes.
+    in this process; otherwise a local ``spawn`` pool of ``spec.workers`` processes. With
+    ``spec.ray_address`` every item is a Ray task on that cluster (:mod:`.ray_engine`); the
+    cluster is reached, or the error raised, when this is called.
     """
     spec.check()
     if spec.ray_address is not None:
-        raise InputError(f"--ray {spec.ray_address}: the Ray engine is not available yet")
+        from s2r_cli.parallel.ray_engine import run_ray
+
+        return run_ray(spec.ray_address, init, init_args, fn, items)
     if spec.workers == 1 or len(items) <= 1:
         return run_serial(init, init_args, fn, items)
     return run_pool(min(spec.workers, len(items)), init, init_args, fn, items)

@@ -33,6 +33,15 @@ def generate_experts(
     shard: Annotated[
         str | None, typer.Option(help="Only shard I/N of the episodes (cluster arrays), e.g. 0/4.")
     ] = None,
+    ray: Annotated[
+        str | None,
+        typer.Option(
+            "--ray",
+            metavar="auto|ADDRESS",
+            help="Run the episodes as tasks on a Ray cluster: 'auto' (the cluster this node "
+            "belongs to) or the head's HOST:PORT. Needs the ray extra; --workers is then unused.",
+        ),
+    ] = None,
     images: Annotated[
         bool, typer.Option("--images", help="Also store the sim camera image at every action.")
     ] = False,
@@ -47,7 +56,8 @@ def generate_experts(
 ) -> None:
     """Generate scripted push experts in PyBullet (m chunks of k actions each).
 
-    Each kept episode succeeded in simulation; failed attempts are resampled.
+    Each kept episode succeeded in simulation; failed attempts are resampled. The files are
+    byte-identical whichever engine (local processes or Ray), worker count or shard made them.
 
     Examples:
 
@@ -56,6 +66,10 @@ def generate_experts(
       s2r generate-experts -n 10 --tasks push_left_red,push_right_blue --images --out experts_img
 
       s2r generate-experts -n 50 --shard 3/8 --out experts/shard_3   # one job of a SLURM array
+
+      s2r generate-experts -n 500 --images --ray auto --out experts   # on a node of a Ray cluster
+
+      s2r generate-experts -n 500 --ray 10.0.0.5:6379 --out experts   # the Ray head's HOST:PORT
     """
     cfg = build_config(config, set_)
     task_list = parse_tasks(tasks)
@@ -86,6 +100,7 @@ def generate_experts(
             overwrite,
             on_outcome,
             on_start,
+            ray_address=ray,
         )
     console.print(_summary_table(summary))
     console.print(f"expert set: [bold]{summary.out}[/] ({summary.wall_s:.1f} s)")

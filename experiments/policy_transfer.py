@@ -191,7 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--state-batch", type=int, default=32)
     p.add_argument("--vision-batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-4)
-    p.add_argument("--num-workers", type=int, default=1)
+    p.add_argument("--num-workers", type=int, default=0, help="lerobot-train data workers")
+    p.add_argument(
+        "--torch-threads", type=int, default=1, help="OMP/MKL threads (1: robust on a busy CPU)"
+    )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-seed", type=int, default=7, help="held-out evaluation scenes")
     p.add_argument("--worlds", default="sim,lab")
@@ -205,6 +208,8 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("LP_NUM_THREADS", "1")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = str(args.torch_threads)
     out: Path = args.out
     run = Runner(out, args.dry_run)
     cam = camera_set(args)

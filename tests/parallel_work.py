@@ -4,6 +4,7 @@ spawned pool processes inherit ``sys.path``, Ray workers get this folder on ``PY
 from __future__ import annotations
 
 import os
+import time
 
 _OFFSET: int | None = None
 _INITS = 0
@@ -24,4 +25,11 @@ def add_offset(x: int) -> tuple[int, int, int]:
 def fail_on_three(x: int) -> int:
     if x == 3:
         raise ValueError(f"item {x}: refused")
+    return x
+
+
+def slow_after_zero(x: int) -> int:
+    """Item 0 at once, every other one in 60 s: a run to stop early."""
+    if x:
+        time.sleep(60.0)
     return x

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import socket
 import sys
+import time
 
 import parallel_work as work
 import pytest
@@ -71,6 +72,21 @@ def test_ray_raises_the_tasks_own_exception(ray_head):
     spec = ParallelSpec(ray_address=ray_head.address)
     with pytest.raises(ValueError, match="item 3: refused"):
         list(run_unordered(spec, work.init, (0,), work.fail_on_three, range(6)))
+
+
+def test_closing_a_ray_run_early_cancels_its_pending_tasks(ray_head):
+    spec = ParallelSpec(ray_address=ray_head.address)
+    gen = run_unordered(spec, work.init, (0,), work.slow_after_zero, range(8))
+    assert next(gen) == 0
+    deadline = time.monotonic() + 30.0
+    while not ray_head.busy_workers() and time.monotonic() < deadline:
+        time.sleep(0.05)  # the 60 s tasks start
+    assert ray_head.busy_workers()
+    gen.close()
+    deadline = time.monotonic() + 10.0
+    while ray_head.busy_workers() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert ray_head.busy_workers() == []  # killed now, not in 60 s
 
 
 def test_unreachable_ray_head_is_one_line_naming_the_address():

@@ -15,7 +15,7 @@ MAX_MODULE_LINES = 420
 TOP_LEVEL = {"__init__.py", "__main__.py", "errors.py", "tasks.py", "py.typed"}
 STAGES = {
     "geometry", "execution", "backends", "storage", "recording", "experts", "rollout",
-    "evaluate", "policy", "export", "gap", "metrics", "cli", "config", "parallel",
+    "evaluate", "policy", "export", "gap", "metrics", "cli", "config", "identify", "parallel",
 }  # fmt: skip
 
 

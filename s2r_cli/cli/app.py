@@ -121,6 +121,7 @@ def _register() -> None:
         export,
         gap_report,
         generate,
+        identify,
         rank_agreement,
         replay,
         serve,
@@ -134,6 +135,7 @@ def _register() -> None:
         "serve-policy": serve.serve_policy,
         "export-lerobot": export.export_lerobot,
         "gap-report": gap_report.gap_report,
+        "identify": identify.identify,
         "rank-agreement": rank_agreement.rank_agreement,
     }
     for name, command in commands.items():

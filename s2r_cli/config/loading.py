@@ -16,7 +16,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from s2r_cli.config.sections import SECTIONS, Config
+from s2r_cli.config.sections import SECTIONS, Config, LabPhysicsConfig
 from s2r_cli.errors import ConfigError, choices
 
 #: The repository's configuration folder (present in a source checkout / editable install).
@@ -108,9 +108,46 @@ def load_config(
         raise ConfigError(describe(exc)) from None
 
 
+#: ``scene`` keys of s2r before 0.2 that both worlds shared -> (``sim.physics`` key, ``lab.physics``
+#: key, index in the lab's friction triple or None)
+_SHARED_PHYSICS_KEYS = {
+    "cube_friction": ("cube_lateral_friction", "cube_friction", 0),
+    "table_friction": ("table_lateral_friction", "table_friction", 0),
+    "cube_mass_kg": ("cube_mass_kg", "cube_mass_kg", None),
+}
+
+
+def _split_shared_physics(data: dict[str, Any]) -> dict[str, Any]:
+    """A config saved before ``sim.physics`` / ``lab.physics`` existed kept the cubes' friction
+    and mass in ``scene``, used by both worlds: give each world its copy (same physics)."""
+    scene = data.get("scene")
+    if not isinstance(scene, dict) or not set(scene) & set(_SHARED_PHYSICS_KEYS):
+        return data
+    data = {**data, "scene": dict(scene)}
+    sim = dict(data.get("sim") or {})
+    lab = dict(data.get("lab") or {})
+    sim_phys, lab_phys = dict(sim.get("physics") or {}), dict(lab.get("physics") or {})
+    defaults = LabPhysicsConfig()
+    for old, (sim_key, lab_key, index) in _SHARED_PHYSICS_KEYS.items():
+        if old not in data["scene"]:
+            continue
+        value = data["scene"].pop(old)
+        sim_phys[sim_key] = value
+        if index is None:
+            lab_phys[lab_key] = value
+        else:
+            triple = list(lab_phys.get(lab_key, getattr(defaults, lab_key)))
+            triple[index] = value
+            lab_phys[lab_key] = triple
+    data["sim"] = {**sim, "physics": sim_phys}
+    data["lab"] = {**lab, "physics": lab_phys}
+    return data
+
+
 def config_from_dict(data: dict[str, Any], where: str) -> Config:
     """Rebuild a saved config (manifest, session); errors name ``where``."""
     try:
+        data = _split_shared_physics(data)
         _check_keys(data, Config, where)
         return Config.model_validate(data)
     except ValidationError as exc:

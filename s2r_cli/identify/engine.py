@@ -1,0 +1,220 @@
+"""``s2r identify``: fit the simulator's physics to a real session, checked on held-out episodes.
+
+1. Load the session's episodes paired with their expert set (measured joints, gripper, cubes).
+2. Split them into fit and held-out sets (seeded, per task).
+3. Run the CMA-ES study on the fit set: every trial replays each fit episode's measured arm in
+   PyBullet under candidate ``sim.physics`` and scores the cubes against the measured ones.
+4. Replay the held-out episodes under the starting physics (the expert set's) and under the
+   best trial's, and compare.
+5. Write the config overlay, ``identify.json``, ``report.md`` and the figures.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from s2r_cli.backends.base import F64
+from s2r_cli.config import Config, SimPhysicsConfig
+from s2r_cli.errors import InputError
+from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.identify.episodes import MeasuredEpisode, SkippedEpisode, load_measured
+from s2r_cli.identify.objective import EpisodeError, episode_error
+from s2r_cli.identify.params import ParameterSpace
+from s2r_cli.identify.split import split_episodes
+from s2r_cli.identify.study import Study, Trial
+from s2r_cli.parallel import ParallelSpec
+from s2r_cli.storage.atomic import write_text_atomic
+
+SETTINGS = "settings.json"
+OVERLAY = "identified.yaml"
+RESULT = "identify.json"
+
+
+@dataclass(frozen=True)
+class IdentifyRequest:
+    experts: Path
+    session: Path
+    out: Path
+    space: ParameterSpace
+    generations: int = 12
+    population: int | None = None  # None: CMA-ES's default, 4 + 3 ln(d)
+    seed: int = 0
+    held_out_fraction: float = 0.5
+    parallel: ParallelSpec = field(default_factory=ParallelSpec)
+    resume: bool = False
+    overwrite: bool = False
+
+
+@dataclass(frozen=True)
+class HeldOutEpisode:
+    """One held-out episode replayed under the starting and the identified physics."""
+
+    episode: MeasuredEpisode
+    before: EpisodeError
+    after: EpisodeError
+    before_poses: F64
+    after_poses: F64
+
+
+@dataclass(frozen=True)
+class IdentifyResult:
+    out: Path
+    space: ParameterSpace
+    start: SimPhysicsConfig
+    identified: SimPhysicsConfig
+    best: Trial
+    top: tuple[Trial, ...]
+    trials: tuple[Trial, ...]
+    fit_ids: tuple[int, ...]
+    held_out: tuple[HeldOutEpisode, ...]
+    fit_before: tuple[EpisodeError, ...]
+    skipped: tuple[SkippedEpisode, ...]
+    wall_s: float
+    sim_s_per_episode: float
+    trials_per_min: float
+
+
+Progress = Callable[[str, int, int | None], None]
+
+
+def _settings(req: IdentifyRequest, start: SimPhysicsConfig) -> dict[str, Any]:
+    return {
+        "experts": str(req.experts.resolve()),
+        "session": str(req.session.resolve()),
+        "parameters": [[p.key, p.low, p.high, p.log] for p in req.space.parameters],
+        "generations": req.generations,
+        "population": req.population,
+        "seed": req.seed,
+        "held_out_fraction": req.held_out_fraction,
+        "start": start.model_dump(mode="json"),
+    }
+
+
+def _prepare(req: IdentifyRequest, settings: dict[str, Any]) -> None:
+    out = req.out
+    if req.resume and req.overwrite:
+        raise InputError("--resume and --overwrite exclude each other")
+    if out.exists() and not out.is_dir():
+        raise InputError(f"--out {out}: exists and is not a folder")
+    nonempty = out.is_dir() and any(out.iterdir())
+    if nonempty and not (req.resume or req.overwrite):
+        raise InputError(
+            f"--out {out}: folder is not empty; pass --resume to continue its study or "
+            "--overwrite to replace it"
+        )
+    if nonempty and req.overwrite:
+        if not (out / SETTINGS).is_file():
+            raise InputError(f"--out {out}: refusing to --overwrite a folder without {SETTINGS}")
+        shutil.rmtree(out)
+    if nonempty and req.resume:
+        path = out / SETTINGS
+        if not path.is_file():
+            raise InputError(f"--out {out}: cannot --resume, no {SETTINGS} there")
+        try:
+            old = json.loads(path.read_text(encoding="utf-8"))
+        except ValueError:
+            raise InputError(f"{path}: not valid JSON; pass --overwrite to start again") from None
+        changed = sorted(k for k in settings if old.get(k) != settings[k])
+        if changed:
+            raise InputError(
+                f"--out {out}: the study was started with other {', '.join(changed)}; resume "
+                "with the same arguments, or choose another --out"
+            )
+    out.mkdir(parents=True, exist_ok=True)
+    write_text_atomic(out / SETTINGS, json.dumps(settings, indent=2) + "\n")
+
+
+def _replay_held_out(
+    config: Config,
+    episodes: tuple[MeasuredEpisode, ...],
+    start: SimPhysicsConfig,
+    identified: SimPhysicsConfig,
+    progress: Progress | None,
+) -> tuple[HeldOutEpisode, ...]:
+    from s2r_cli.identify.replay import PhysicsReplayer
+
+    replayer = PhysicsReplayer(config)
+    out = []
+    try:
+        for n, ep in enumerate(episodes):
+            before = replayer.simulate(ep, start)
+            after = replayer.simulate(ep, identified)
+            out.append(
+                HeldOutEpisode(
+                    ep, episode_error(ep, before), episode_error(ep, after), before, after
+                )
+            )
+            if progress is not None:
+                progress("held-out", n + 1, len(episodes))
+    finally:
+        replayer.close()
+    return tuple(out)
+
+
+def identify(req: IdentifyRequest, progress: Progress | None = None) -> IdentifyResult:
+    """Run (or resume) the study of ``req`` and write its outputs in ``req.out``."""
+    from s2r_cli.identify.study import evaluate
+    from s2r_cli.identify.writers import write_outputs
+
+    if req.generations < 1:
+        raise InputError(f"--generations {req.generations}: expected a positive integer")
+    if req.population is not None and req.population < 2:
+        raise InputError(f"--population {req.population}: expected at least 2")
+    req.parallel.check()
+    t0 = time.perf_counter()
+    experts = load_expert_set(req.experts)
+    config = experts.config
+    start = config.sim.physics
+    measured = load_measured(
+        req.experts,
+        req.session,
+        progress=None if progress is None else (lambda i, n: progress("loading", i, n)),
+    )
+    fit, held_out = split_episodes(measured.episodes, req.held_out_fraction, req.seed)
+    _prepare(req, _settings(req, start))
+
+    ((fit_before, _),) = evaluate(config, fit, [start], ParallelSpec())
+    study = Study(req.out / "study", req.space, start, req.seed, req.generations, req.population)
+    total = req.generations * study.population
+    if progress is not None:
+        progress("trials", len(study.trials), total)
+    n_before, t_study = len(study.trials), time.perf_counter()
+    study.run(
+        config,
+        fit,
+        req.parallel,
+        None if progress is None else (lambda _t: progress("trials", len(study.trials), total)),
+    )
+    t_study = time.perf_counter() - t_study
+    n_run = len(study.trials) - n_before
+    best = study.best()
+    identified = req.space.physics(start, best.values)
+    held = _replay_held_out(config, held_out, start, identified, progress)
+    trials = tuple(sorted(study.trials.values(), key=lambda t: t.number))
+    sim_s = sum(t.sim_s for t in trials)
+    n_sims = sum(len(t.errors) for t in trials)
+    wall = time.perf_counter() - t0
+    result = IdentifyResult(
+        out=req.out,
+        space=req.space,
+        start=start,
+        identified=identified,
+        best=best,
+        top=tuple(study.top()),
+        trials=trials,
+        fit_ids=tuple(e.episode_id for e in fit),
+        held_out=held,
+        fit_before=fit_before,
+        skipped=measured.skipped,
+        wall_s=wall,
+        sim_s_per_episode=sim_s / max(n_sims, 1),
+        trials_per_min=n_run / t_study * 60.0 if n_run else 0.0,
+    )
+    write_outputs(result, req.seed)
+    return result

@@ -1,0 +1,49 @@
+"""The held-out comparison: starting vs identified physics, with paired bootstrap CIs."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+#: bootstrap resamples of the held-out episodes
+N_BOOTSTRAP = 2000
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """Mean of a per-episode error before and after, and after / before, with 95 % CIs."""
+
+    n: int
+    before_m: float
+    before_ci_m: tuple[float, float]
+    after_m: float
+    after_ci_m: tuple[float, float]
+    ratio: float
+    ratio_ci: tuple[float, float]
+
+
+def compare(before: Sequence[float], after: Sequence[float], seed: int) -> Comparison | None:
+    """Paired bootstrap over episodes (seeded); ``None`` without episodes."""
+    b, a = np.asarray(before, dtype=np.float64), np.asarray(after, dtype=np.float64)
+    if len(b) == 0:
+        return None
+    rng = np.random.default_rng([seed, 7])
+    idx = rng.integers(0, len(b), size=(N_BOOTSTRAP, len(b)))
+    mb, ma = b[idx].mean(axis=1), a[idx].mean(axis=1)
+    ratio = ma / np.maximum(mb, 1e-12)
+
+    def ci(x: np.ndarray) -> tuple[float, float]:
+        lo, hi = np.percentile(x, [2.5, 97.5])
+        return float(lo), float(hi)
+
+    return Comparison(
+        n=len(b),
+        before_m=float(b.mean()),
+        before_ci_m=ci(mb),
+        after_m=float(a.mean()),
+        after_ci_m=ci(ma),
+        ratio=float(a.mean() / max(b.mean(), 1e-12)),
+        ratio_ci=ci(ratio),
+    )

@@ -11,6 +11,7 @@ Stages, each a subprocess of s2r's own CLI or of ``lerobot-train`` (no training 
                        with the lab session)
 4. ``train_*``         lerobot-train, ACT, sizes from the knobs
 5. ``eval_*``          s2r evaluate on sim and lab, ``--trials`` per task (4 tasks), held-out seed
+                       (what needs no lab data first: the state policy, expert, scripted family)
 6. ``rank``            s2r rank-agreement over every policy evaluated on both worlds
 7. ``table``           the transfer table (Wilson 95 % CIs) as Markdown + JSON
 
@@ -184,7 +185,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--device", default="cpu")
     p.add_argument("--offline", action="store_true", help="no ImageNet backbone weights")
     p.add_argument("--state-steps", type=int, default=3000)
-    p.add_argument("--vision-steps", type=int, default=1500)
+    p.add_argument("--vision-steps", type=int, default=1000)
     p.add_argument("--state-dim", type=int, default=128)
     p.add_argument("--vision-dim", type=int, default=128)
     p.add_argument("--layers", type=int, default=2)
@@ -244,6 +245,27 @@ def main(argv: list[str] | None = None) -> int:
                 "--resume"),
         )  # fmt: skip
         train(run, args, "state_sim", "sim_state")
+
+    # 5a. evaluation of what needs no lab data: the state policy and the reference family
+    pols = policies(run, args)
+    worlds = [w for w in args.worlds.split(",") if w]
+
+    def evaluate(name: str) -> None:
+        for world in worlds:
+            run.stage(
+                f"eval_{name}_{world}",
+                s2r("evaluate", *pols[name], "--backend", world, "--trials", str(args.trials),
+                    "--seed", str(args.eval_seed), "--device", args.device,
+                    "--out", str(out / "eval" / f"{name}_{world}"), "--resume", *cam),
+                retries=3,
+            )  # fmt: skip
+
+    early = [k for k in pols if k == "act_state_sim"] + [
+        k for k in pols if not k.startswith("act_")
+    ]
+    for name in early:
+        evaluate(name)
+
     lab_rows = [r for r in args.rows if r in ("vision_lab", "vision_cotrain")]
     if lab_rows:
         run.stage(
@@ -276,21 +298,13 @@ def main(argv: list[str] | None = None) -> int:
         )
         train(run, args, "vision_cotrain", "cotrain_vision")
 
-    # 5. evaluation: the trained policies first, then the reference family
-    pols = policies(run, args)
+    # 5b. evaluation of the vision policies
+    for name in pols:
+        if name not in early:
+            evaluate(name)
     order = [k for k in pols if k.startswith("act_")] + [
         k for k in pols if not k.startswith("act_")
     ]
-    worlds = [w for w in args.worlds.split(",") if w]
-    for name in order:
-        for world in worlds:
-            run.stage(
-                f"eval_{name}_{world}",
-                s2r("evaluate", *pols[name], "--backend", world, "--trials", str(args.trials),
-                    "--seed", str(args.eval_seed), "--device", args.device,
-                    "--out", str(out / "eval" / f"{name}_{world}"), "--resume", *cam),
-                retries=3,
-            )  # fmt: skip
 
     # 6-7. ranking and table
     if set(worlds) >= {"sim", "lab"} and not args.dry_run:

@@ -45,6 +45,7 @@ def test_all_commands_are_checked() -> None:
         "serve-policy",
         "export-lerobot",
         "gap-report",
+        "rank-agreement",
     }
 
 

@@ -359,6 +359,10 @@ def write_table(out: Path, order: list[str], worlds: list[str]) -> None:
         lines.append(f"| {row['policy']} | " + " | ".join(cells) + " |")
     (out / "transfer_table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
+    times = ["| stage | wall (s) |", "|---|---|"]
+    for marker in sorted((out / "stages").glob("*.json"), key=lambda m: m.stat().st_mtime):
+        times.append(f"| {marker.stem} | {json.loads(marker.read_text())['wall_s']:.0f} |")
+    (out / "stage_times.md").write_text("\n".join(times) + "\n")
 
 
 if __name__ == "__main__":

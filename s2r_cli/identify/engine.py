@@ -164,8 +164,10 @@ def identify(req: IdentifyRequest, progress: Progress | None = None) -> Identify
 
     if req.generations < 1:
         raise InputError(f"--generations {req.generations}: expected a positive integer")
-    if req.population is not None and req.population < 2:
-        raise InputError(f"--population {req.population}: expected at least 2")
+    if req.population is not None and req.population < 4:
+        raise InputError(
+            f"--population {req.population}: expected at least 4 (CMA-ES recombines the best half)"
+        )
     req.parallel.check()
     t0 = time.perf_counter()
     experts = load_expert_set(req.experts)

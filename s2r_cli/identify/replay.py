@@ -7,6 +7,10 @@ measured position (``resetJointState`` with a velocity, plus velocity motors tha
 through the step, so contacts see the arm's real motion). The cubes start at their measured
 poses (the real placements) and move only under the simulator's contact physics. What remains
 between the simulated and the measured cube trajectories is physics.
+
+Every physics step is simulated, the approach too: skipping the steps where the hand is out of
+reach leaves the resting cubes' contacts in another state when the push starts, and changed
+off-centre pushes by up to 3 cm (measured on the embedded lab's episodes).
 """
 
 from __future__ import annotations
@@ -66,6 +70,7 @@ class PhysicsReplayer:
         self.backend.reset(ep.q_rad[0], {n: ep.object_poses[0, i] for i, n in enumerate(names)})
         cid, ids = self._sim.cid, self._sim.ids
         robot, arm, fingers = ids.robot, list(ids.arm_joints), list(ids.finger_joints)
+        joints = arm + fingers
         n_steps = int(np.ceil(ep.object_t_s[-1] / self.dt_s)) + 1
         t: F64 = np.arange(n_steps + 1, dtype=np.float64) * self.dt_s
         q = _interp(t, ep.joint_t_s, ep.q_rad)
@@ -73,6 +78,7 @@ class PhysicsReplayer:
         dq = np.diff(q, axis=0) / self.dt_s
         dw = np.diff(half_width) / self.dt_s
         sample_step = np.minimum(np.rint(ep.object_t_s / self.dt_s).astype(np.int64), n_steps)
+
         bodies = [ids.cubes[n] for n in names]
         out = np.empty((len(ep.object_t_s), len(names), 7))
         arm_forces = list(FR3_TAU_MAX_NM)
@@ -88,10 +94,11 @@ class PhysicsReplayer:
             if k == n_steps:
                 break
             qk, dqk = q[k].tolist(), dq[k].tolist()
-            for j, qj, vj in zip(arm, qk, dqk, strict=True):
-                p.resetJointState(robot, j, qj, vj, physicsClientId=cid)
-            for j in fingers:
-                p.resetJointState(robot, j, float(half_width[k]), float(dw[k]), physicsClientId=cid)
+            hw, dhw = float(half_width[k]), float(dw[k])
+            p.resetJointStatesMultiDof(
+                robot, joints, targetValues=[[v] for v in (*qk, hw, hw)],
+                targetVelocities=[[v] for v in (*dqk, dhw, dhw)], physicsClientId=cid,
+            )  # fmt: skip
             p.setJointMotorControlArray(
                 robot, arm, p.VELOCITY_CONTROL, targetVelocities=dqk, forces=arm_forces,
                 physicsClientId=cid,

@@ -5,8 +5,9 @@ A generation's candidates are simulated in parallel through :mod:`s2r_cli.parall
 results are told to the optimiser in trial order, so the study does not depend on the number
 of workers. The study lives in a folder:
 
-* ``state.pkl``: the optimiser at the start of the current generation (its random stream
-  included), written atomically before the generation is asked;
+* ``state.pkl``: the optimiser at the start of the current generation, written atomically
+  before the generation is asked. ``cmaes`` does not pickle its random stream, so every
+  generation reseeds it from ``(seed, generation)``;
 * ``trials.jsonl``: one line per finished trial (appended as each finishes).
 
 An interrupted study resumes from ``state.pkl``: it asks the same candidates again (same random
@@ -137,6 +138,7 @@ class Study:
         self.space = space
         self.base = base
         self.generations = generations
+        self.seed = seed
         folder.mkdir(parents=True, exist_ok=True)
         state = folder / STATE
         if state.is_file():
@@ -179,6 +181,7 @@ class Study:
         while not self.done:
             self._save_state()
             g, pop = self.generation, self.population
+            self.cma.reseed_rng((self.seed * 1_000_003 + g) % 2**32)
             us = [self.cma.ask() for _ in range(pop)]
             numbers = [g * pop + k for k in range(pop)]
             cached = {

@@ -128,6 +128,17 @@ def act_args(args: argparse.Namespace, vision: bool) -> list[str]:
         "--wandb.enable=false",
         "--dataset.video_backend=pyav",
         f"--seed={args.seed}",
+        # observation.state holds near-constant quaternion components (std ~1e-5 over the
+        # pushes): MEAN_STD turns a 1e-4 measurement difference into 5-10 sigma at inference.
+        "--policy.normalization_mapping="
+        + json.dumps(
+            {
+                "VISUAL": "MEAN_STD",
+                "STATE": args.state_norm,
+                "ENV": "IDENTITY",
+                "ACTION": "MEAN_STD",
+            }
+        ),
     ]
     if args.device == "cpu" or args.offline:
         out.append("--policy.pretrained_backbone_weights=null")
@@ -192,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--state-batch", type=int, default=32)
     p.add_argument("--vision-batch", type=int, default=8)
     p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument(
+        "--state-norm", default="IDENTITY", help="LeRobot normalisation of observation.state"
+    )
     p.add_argument("--num-workers", type=int, default=0, help="lerobot-train data workers")
     p.add_argument(
         "--torch-threads", type=int, default=1, help="OMP/MKL threads (1: robust on a busy CPU)"

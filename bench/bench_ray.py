@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import os
 import sys
 import tempfile
 import time
@@ -42,6 +43,7 @@ def main() -> None:
     ap.add_argument("--n-per-task", type=int, default=50)
     cli = ap.parse_args()
     n = cli.n_per_task * len(ALL_TASKS)
+    load_before = os.getloadavg()[0]  # the machine is shared: say how busy it was
     with tempfile.TemporaryDirectory() as tmp:
         local_s = timed(Path(tmp) / "local", cli.n_per_task, workers=2)
         head = start_head(num_cpus=2)
@@ -50,7 +52,8 @@ def main() -> None:
         finally:
             head.stop()
         same = digests(Path(tmp) / "local") == digests(Path(tmp) / "ray")
-    print(f"episodes: {n}, no images, 2 cores")
+    print(f"episodes: {n}, no images, {os.cpu_count()} cores")
+    print(f"load average (1 min) before / after: {load_before:.1f} / {os.getloadavg()[0]:.1f}")
     print(f"local pool, 2 workers (baseline): {local_s:6.2f} s  ({n / local_s:.2f} episodes/s)")
     print(f"Ray, 2 CPUs, same machine:        {ray_s:6.2f} s  ({n / ray_s:.2f} episodes/s)")
     print(f"ratio Ray / local: {ray_s / local_s:.2f}x  (target <= 1.2x)")

@@ -22,6 +22,7 @@ import tempfile
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import IO
 
 import pytest
 
@@ -56,8 +57,11 @@ def _procs() -> dict[int, tuple[int, int, str]]:
 
 
 class RayHead:
-    def __init__(self, proc: subprocess.Popen[bytes], address: str, temp_dir: Path) -> None:
+    def __init__(
+        self, proc: subprocess.Popen[bytes], address: str, temp_dir: Path, log: IO[bytes]
+    ) -> None:
         self.proc = proc
+        self.log = log
         self.address = address
         self.temp_dir = temp_dir
 
@@ -102,6 +106,7 @@ class RayHead:
             if not left:
                 break
         self.proc.wait(timeout=STOP_TIMEOUT_S)
+        self.log.close()
         shutil.rmtree(self.temp_dir, ignore_errors=True)
         assert not left, f"Ray processes left behind: {sorted(left)}"
 
@@ -119,11 +124,11 @@ def start_head(num_cpus: int = 2) -> RayHead:
         "--node-ip-address", "127.0.0.1", "--port", str(port), "--temp-dir", str(temp_dir),
         "--include-dashboard=false", "--disable-usage-stats",
     ]  # fmt: skip
-    log = open(temp_dir / "ray_start.log", "wb")  # noqa: SIM115 (the head keeps it)
+    log = open(temp_dir / "ray_start.log", "wb")  # noqa: SIM115 (closed by RayHead.stop)
     proc = subprocess.Popen(
         cmd, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True
     )
-    head = RayHead(proc, f"127.0.0.1:{port}", temp_dir)
+    head = RayHead(proc, f"127.0.0.1:{port}", temp_dir, log)
     deadline = time.monotonic() + START_TIMEOUT_S
     while time.monotonic() < deadline:
         if proc.poll() is not None:

@@ -2,8 +2,9 @@
 
 No scheduler of ours: every item is a task (``num_cpus=1``) and Ray places them on the
 cluster's CPUs. ``init_args`` go to the object store once (``ray.put``); a worker process runs
-``init`` when it first sees a token (a digest of ``init`` and its arguments) and keeps that
-state for every later task of the same token. A worker that dies mid-task (killed, out of
+``init`` when a task's token (a digest of ``init`` and its arguments) differs from the last one
+it ran, and keeps that state for every later task of the same token (``init`` sets module
+state, so one init at a time per process). A worker that dies mid-task (killed, out of
 memory, its node lost) is retried by Ray up to :data:`MAX_RETRIES` times; an exception raised
 by ``fn`` is not retried and reaches the caller as itself. Results are collected with
 ``ray.wait`` as tasks finish, at most :data:`IN_FLIGHT_PER_CPU` tasks per cluster CPU are

@@ -14,7 +14,13 @@ from s2r_cli.cli.app import app
 from s2r_cli.errors import ExportError, InputError
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.export.sources import _env_state
-from s2r_cli.policy.env_state import EnvStateSpec, parse_env_state, spec_for_size, task_one_hot
+from s2r_cli.policy.env_state import (
+    EnvStateSpec,
+    parse_env_state,
+    spec_for_size,
+    state_rows,
+    task_one_hot,
+)
 from s2r_cli.recording.reader import asof_indices, read_episode_bag
 from s2r_cli.tasks import TASK_NAMES
 
@@ -40,6 +46,13 @@ def env_rows(root: Path) -> np.ndarray:
     frames = pd.concat(pd.read_parquet(p) for p in sorted((root / "data").rglob("*.parquet")))
     frames = frames.sort_values("index")
     return np.stack(frames["observation.environment_state"].to_numpy())
+
+
+def state_column(root: Path) -> np.ndarray:
+    import pandas as pd
+
+    frames = pd.concat(pd.read_parquet(p) for p in sorted((root / "data").rglob("*.parquet")))
+    return np.stack(frames.sort_values("index")["observation.state"].to_numpy())
 
 
 @pytest.fixture(scope="module")
@@ -76,6 +89,15 @@ def test_the_layout_is_fixed_and_documented() -> None:
         parse_env_state("task,task")
 
 
+def test_state_quaternion_is_continuous_around_the_tcp_pointing_down() -> None:
+    # w ~ 0: the w >= 0 convention flips qx with the sign of measurement noise
+    poses = np.array([[0.4, 0, 0.3, 1.0, 0, 0, 1e-6], [0.4, 0, 0.3, -1.0, 1e-5, 0, 2e-6]])
+    rows = state_rows(poses, np.array([0.08, 0.07]))
+    np.testing.assert_array_equal(rows[:, 3], [1.0, 1.0])
+    np.testing.assert_array_equal(rows[1], [0.4, 0, 0.3, 1.0, -1e-5, 0, -2e-6, 0.07])
+    assert rows.shape == (2, 8) and poses[1, 3] == -1.0  # the input is left alone
+
+
 def test_objects_need_recorded_object_poses() -> None:
     with pytest.raises(
         ExportError,
@@ -106,6 +128,7 @@ def test_env_state_values_and_co_training(sources: tuple[Path, Path], tmp_path: 
     idx = asof_indices(ep.t_s, ep.action_t_s, 0.05)
     rows = env_rows(out)
     assert rows.shape == (64, 18)
+    assert np.all(state_column(out)[:, 3] > 0.9)  # TCP pointing down: qx ~ +1 throughout
     np.testing.assert_array_equal(rows[:, :4], np.tile([0, 0, 0, 1.0], (64, 1)))
     np.testing.assert_allclose(rows[:, 4:], ep.object_poses[idx].reshape(64, 14), atol=1e-6)
     # at the action start: the pushed cube (blue, the second object) moves during the episode

@@ -21,6 +21,7 @@ import pytest
 from s2r_cli.errors import BagError, ExportError
 from s2r_cli.export import ExportConfig, ExportEpisode, export_lerobot, write_lerobot
 from s2r_cli.export.lerobot_writer import SIDECAR_NAME
+from s2r_cli.policy.env_state import state_rows
 
 lerobot = pytest.importorskip("lerobot", reason="needs the lerobot extra")
 
@@ -326,7 +327,7 @@ def expected_from_expert(ep: Any) -> ExportEpisode:
         episode_id=ep.episode_id,
         instruction=ep.instruction,
         images={"front": ep.images},
-        state=np.column_stack([ep.T_base_tcp[idx], ep.gripper_width_m[idx]]),
+        state=state_rows(ep.T_base_tcp[idx], ep.gripper_width_m[idx]),
         action=ep.chunks.reshape(-1, 8),
         joints=ep.q_rad[idx],
         action_t_s=ep.action_t_s,
@@ -511,8 +512,8 @@ def expected_from_bag(path: Path) -> ExportEpisode:
         episode_id=int(bag.metadata["episode_id"]),
         instruction=bag.metadata["instruction"],
         images={"front": bag.images(list(asof(bag.image_t_s)))},
-        state=np.column_stack(
-            [bag.T_base_tcp[asof(bag.tcp_t_s)], bag.gripper_width_m[asof(bag.gripper_t_s)]]
+        state=state_rows(
+            bag.T_base_tcp[asof(bag.tcp_t_s)], bag.gripper_width_m[asof(bag.gripper_t_s)]
         ),
         action=bag.chunks.reshape(-1, 8)[: len(t)],
         joints=bag.q_rad[asof(bag.joint_t_s)],

@@ -10,7 +10,8 @@ Both sources give one frame per action, at the moment the action starts:
 * expert set (the sim dataset, generated with ``--images``): the images stored at every action
   start; state and joints as-of ``action_t_s`` on the measured sim path; actions the chunks.
 
-State is ``(x, y, z, qx, qy, qz, qw, gripper_width_m)``, measured, in both.
+State is ``(x, y, z, qx, qy, qz, qw, gripper_width_m)``, measured, in both, its quaternion in
+the hemisphere of the TCP pointing down (:func:`s2r_cli.policy.env_state.state_rows`).
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from s2r_cli.errors import BagError, ExportError, S2RError
 from s2r_cli.experts.expert_set import MANIFEST
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.episode import ExportEpisode
-from s2r_cli.policy.env_state import EnvStateSpec
+from s2r_cli.policy.env_state import EnvStateSpec, state_rows
 from s2r_cli.recording import topics as tp
 from s2r_cli.storage.session import INDEX_NAME as SESSION_INDEX
 
@@ -248,7 +249,7 @@ class SessionSource:
             episode_id=entry.episode_id,
             instruction=instruction,
             images={self.camera: images},
-            state=np.column_stack([bag.T_base_tcp[i_tcp], bag.gripper_width_m[i_grip]]),
+            state=state_rows(bag.T_base_tcp[i_tcp], bag.gripper_width_m[i_grip]),
             action=actions,
             joints=np.array(bag.q_rad[i_joint], dtype=np.float64),
             action_t_s=t - bag.t_start_s,
@@ -330,7 +331,7 @@ class ExpertSetSource:
             episode_id=ep.episode_id,
             instruction=ep.instruction,
             images={self.camera: ep.images} if ep.images is not None else {},
-            state=np.column_stack([ep.T_base_tcp[idx], ep.gripper_width_m[idx]]),
+            state=state_rows(ep.T_base_tcp[idx], ep.gripper_width_m[idx]),
             action=ep.chunks.reshape(-1, 8).copy(),
             joints=ep.q_rad[idx].copy(),
             action_t_s=np.asarray(ep.action_t_s, dtype=np.float64).copy(),

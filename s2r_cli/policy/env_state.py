@@ -10,6 +10,12 @@ cannot know which cube to push. ``s2r export-lerobot --env-state`` writes this v
   order (the order of ``scene.cubes``), 7 values per object. Privileged: only worlds that know
   the poses (sim, lab) have it.
 
+``observation.state`` (same module: the one convention the export and ``lerobot:DIR`` share):
+the measured TCP pose and gripper width, its quaternion in the hemisphere of
+:data:`STATE_Q_REF` (``q . Q_REF >= 0``), the TCP pointing down. The pose convention elsewhere
+(``w >= 0``) is discontinuous exactly there: with ``w`` ~ 0 its sign is measurement noise, and
+``qx`` jumped between -1 and +1 within an episode (44 % of the frames of an expert set).
+
 Nothing here imports torch or lerobot.
 """
 
@@ -26,6 +32,9 @@ from s2r_cli.errors import InputError, choices
 F64 = NDArray[np.float64]
 
 ENV_STATE_KEY = "observation.environment_state"
+#: The reference of observation.state's quaternion sign, ``(qx, qy, qz, qw)``: the TCP pointing
+#: down (the ready pose's orientation up to a rotation about the vertical).
+STATE_Q_REF = np.array([1.0, 0.0, 0.0, 0.0])
 PARTS = ("task", "objects")
 POSE_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 
@@ -83,6 +92,15 @@ class EnvStateSpec:
                 )
             stacked = np.stack([np.asarray(poses[n], dtype=np.float64)[:7] for n in object_names])
         return self.rows(task, None if stacked is None else stacked[None])[0]
+
+
+def state_rows(T_base_tcp: F64, gripper_width_m: F64) -> F64:
+    """``(N, 8)`` ``observation.state`` rows: the pose with its quaternion in the hemisphere of
+    :data:`STATE_Q_REF`, then the gripper width."""
+    pose = np.array(T_base_tcp, dtype=np.float64, copy=True).reshape(-1, 7)
+    flip = pose[:, 3:7] @ STATE_Q_REF < 0.0
+    pose[flip, 3:7] *= -1.0
+    return np.column_stack([pose, np.asarray(gripper_width_m, dtype=np.float64).reshape(-1)])
 
 
 def parse_env_state(text: str | None) -> EnvStateSpec | None:

@@ -14,7 +14,7 @@ rotation delta normalised (sign ``w >= 0``) and the gripper thresholded at 0.5 t
 Observation mapping: a visual feature ``observation.images.<name>`` is fed from
 ``observation/images/<name>`` if the request has it, and the policy's only visual feature (or
 ``observation.image``) from the main camera ``observation/image``; ``observation.state`` (8,)
-from ``observation/state`` and ``observation.joints`` (7,) from ``observation/joints`` (the
+from ``observation/state`` (its quaternion in the export's hemisphere: ``state_rows``) and ``observation.joints`` (7,) from ``observation/joints`` (the
 features ``s2r export-lerobot`` writes). Images of another size than the policy's are resized
 (bilinear). ``observation.environment_state`` (ENV) is filled as ``s2r export-lerobot
 --env-state`` writes it (:mod:`s2r_cli.policy.env_state`): its size tells the layout (task 4,
@@ -41,7 +41,13 @@ from numpy.typing import NDArray
 from s2r_cli.errors import PolicyError, S2RError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext
-from s2r_cli.policy.env_state import ENV_STATE_KEY, EnvStateSpec, layouts, spec_for_size
+from s2r_cli.policy.env_state import (
+    ENV_STATE_KEY,
+    EnvStateSpec,
+    layouts,
+    spec_for_size,
+    state_rows,
+)
 
 log = logging.getLogger(__name__)
 
@@ -271,7 +277,10 @@ class LeRobotPolicy:
                 self._camera_for(key, obs), dtype=np.uint8, copy=True
             )  # writable for torch
         for key, request_key in self._state_inputs.items():
-            frame[key] = np.asarray(obs[request_key], dtype=np.float32)
+            value = np.asarray(obs[request_key], dtype=np.float64)
+            if key == "observation.state":  # the export's quaternion hemisphere
+                value = state_rows(value[None, :7], value[None, 7])[0]
+            frame[key] = value.astype(np.float32)
         if self._env is not None:
             frame[ENV_STATE_KEY] = self._env_vector(obs)
         return frame

@@ -46,9 +46,10 @@ def s2r(*args: str) -> list[str]:
 
 
 class Runner:
-    def __init__(self, out: Path, dry: bool) -> None:
+    def __init__(self, out: Path, dry: bool, only: tuple[str, ...] = ()) -> None:
         self.out = out
         self.dry = dry
+        self.only = only
         (out / "stages").mkdir(parents=True, exist_ok=True)
         self.log = out / "stages" / "log.txt"
 
@@ -58,11 +59,14 @@ class Runner:
     def done(self, name: str) -> bool:
         return self.marker(name).is_file()
 
+    def wanted(self, name: str) -> bool:
+        return not self.only or name.startswith(self.only)
+
     def stage(self, name: str, *commands: list[str], retries: int = 1) -> None:
         """Run ``commands`` in order unless ``name`` finished before; ``retries``: how often the
         last command is rerun while it fails (an evaluation whose lab episodes were aborted)."""
-        if self.done(name):
-            print(f"[skip] {name}", flush=True)
+        if self.done(name) or not self.wanted(name):
+            print(f"[skip] {name}" + ("" if self.done(name) else " (--only)"), flush=True)
             return
         t0 = time.time()
         for i, cmd in enumerate(commands):
@@ -151,7 +155,7 @@ def checkpoint(out: Path, row: str) -> Path:
 
 def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None:
     name = f"train_{row}"
-    if run.done(name):
+    if run.done(name) or not run.wanted(name):
         print(f"[skip] {name}", flush=True)
         return
     out_dir = run.out / "train" / row
@@ -214,6 +218,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--eval-seed", type=int, default=7, help="held-out evaluation scenes")
     p.add_argument("--worlds", default="sim,lab")
     p.add_argument("--dry-run", action="store_true", help="print the commands only")
+    p.add_argument(
+        "--only", default="", help="run only stages whose names start so (comma list), e.g. eval_"
+    )
+    p.add_argument(
+        "--lab-episodes",
+        default="all",
+        help="expert episodes replayed on the lab (replay --episodes)",
+    )
     args = p.parse_args(argv)
     args.rows = [r for r in args.rows.split(",") if r]
     args.noise = [float(n) for n in args.noise.split(",") if n]
@@ -226,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(args.torch_threads)
     out: Path = args.out
-    run = Runner(out, args.dry_run)
+    run = Runner(out, args.dry_run, tuple(o for o in args.only.split(",") if o))
     cam = camera_set(args)
     (out / "args.json").write_text(json.dumps({k: str(v) for k, v in vars(args).items()}, indent=1))
 
@@ -285,7 +297,8 @@ def main(argv: list[str] | None = None) -> int:
         run.stage(
             "replay_lab",
             s2r("replay", "--experts", str(out / "experts_train"), "--backend", "lab",
-                "--out", str(out / "replay_lab"), "--resume", *cam),
+                "--episodes", args.lab_episodes, "--out", str(out / "replay_lab"), "--resume",
+                *cam),
             retries=3,
         )  # fmt: skip
     vision = ["--env-state", "task", "--image-size", args.image_size, "--resume"]
@@ -321,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
 
     # 6-7. ranking and table
-    if set(worlds) >= {"sim", "lab"} and not args.dry_run:
+    if set(worlds) >= {"sim", "lab"} and not args.dry_run and not run.only:
         pairs = []
         for name in order:
             pairs += [

@@ -15,7 +15,7 @@ if TYPE_CHECKING:
 
 def _save(fig: Figure, path: Path) -> None:
     tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    fig.savefig(tmp, dpi=110)
     tmp.replace(path)
 
 
@@ -24,7 +24,7 @@ def plot_objective(result: IdentifyResult, path: Path) -> None:
     trials = result.trials
     n = np.array([t.number for t in trials])
     y = np.array([t.objective_m for t in trials]) * 100
-    fig = Figure(figsize=(6.4, 3.6))
+    fig = Figure(figsize=(6.4, 3.6), layout="constrained")
     ax = fig.add_subplot()
     ax.scatter(n, y, s=10, color="0.55", label="trial")
     ax.plot(n, np.minimum.accumulate(y), color="C0", label="best so far")
@@ -45,7 +45,7 @@ def plot_cube_paths(result: IdentifyResult, path: Path) -> None:
     n = max(len(held), 1)
     cols = min(4, n)
     rows = math.ceil(n / cols)
-    fig = Figure(figsize=(3.0 * cols, 3.0 * rows))
+    fig = Figure(figsize=(3.0 * cols, 3.2 * rows), layout="constrained")
     for k, e in enumerate(held):
         ax = fig.add_subplot(rows, cols, k + 1)
         i = e.episode.pushed

@@ -34,6 +34,7 @@ from s2r_cli.identify.episodes import MeasuredEpisode
 from s2r_cli.identify.objective import EpisodeError, objective_m
 from s2r_cli.identify.params import ParameterSpace
 from s2r_cli.parallel import ParallelSpec, run_unordered
+from s2r_cli.parallel.workers import Workers
 
 STATE = "state.pkl"
 TRIALS = "trials.jsonl"
@@ -177,47 +178,53 @@ class Study:
         parallel: ParallelSpec,
         on_trial: Callable[[Trial], None] | None = None,
     ) -> None:
-        """Run the remaining generations (resuming the one that was cut short)."""
-        while not self.done:
-            self._save_state()
-            g, pop = self.generation, self.population
-            self.cma.reseed_rng((self.seed * 1_000_003 + g) % 2**32)
-            us = [self.cma.ask() for _ in range(pop)]
-            numbers = [g * pop + k for k in range(pop)]
-            cached = {
-                n: t
-                for n, u, t in (
-                    (n, u, self.trials.get(n)) for n, u in zip(numbers, us, strict=True)
-                )
-                if t is not None and np.allclose(t.u, u, rtol=0, atol=1e-12)
-            }
-            todo = [(n, u) for n, u in zip(numbers, us, strict=True) if n not in cached]
-            cands = [self.space.physics(self.base, self.space.values(u)) for _, u in todo]
-            ids = tuple(e.episode_id for e in episodes)
-            items = [(n, c.model_dump_json(), ids) for (n, _), c in zip(todo, cands, strict=True)]
-            us_by_n = dict(todo)
-            with (self.folder / TRIALS).open("a", encoding="utf-8") as log:
-                for _n, trial in cached.items():
-                    if on_trial is not None:
-                        on_trial(trial)
-                for number, errors, sim_s in run_unordered(
-                    parallel, _init, (config.model_dump_json(), tuple(episodes)), _simulate, items
-                ):
-                    u = us_by_n[number]
-                    trial = Trial(
-                        number, g, tuple(float(x) for x in u), self.space.values(u),
-                        objective_m(list(errors)), errors, sim_s,
-                    )  # fmt: skip
-                    log.write(json.dumps(asdict(trial)) + "\n")
-                    log.flush()
-                    self.trials[number] = trial
-                    if on_trial is not None:
-                        on_trial(trial)
-            self.cma.tell(
-                [(np.asarray(self.trials[n].u), self.trials[n].objective_m) for n in numbers]
-            )
-            self.generation += 1
+        """Run the remaining generations (resuming the one that was cut short); the workers
+        start once for the whole study."""
+        init_args = (config.model_dump_json(), tuple(episodes))
+        with Workers(parallel, _init, init_args) as workers:
+            while not self.done:
+                self._generation(workers, episodes, on_trial)
         self._save_state()
+
+    def _generation(
+        self,
+        workers: Workers,
+        episodes: Sequence[MeasuredEpisode],
+        on_trial: Callable[[Trial], None] | None,
+    ) -> None:
+        self._save_state()
+        g, pop = self.generation, self.population
+        self.cma.reseed_rng((self.seed * 1_000_003 + g) % 2**32)
+        us = [self.cma.ask() for _ in range(pop)]
+        numbers = [g * pop + k for k in range(pop)]
+        for n, u in zip(numbers, us, strict=True):
+            old = self.trials.get(n)
+            if old is not None and not np.allclose(old.u, u, rtol=0, atol=1e-12):
+                del self.trials[n]  # another study's trial: simulated again
+        todo = [(n, u) for n, u in zip(numbers, us, strict=True) if n not in self.trials]
+        for n in numbers:
+            if n in self.trials and on_trial is not None:
+                on_trial(self.trials[n])  # finished before the interruption
+        ids = tuple(e.episode_id for e in episodes)
+        items = [
+            (n, self.space.physics(self.base, self.space.values(u)).model_dump_json(), ids)
+            for n, u in todo
+        ]
+        us_by_n = dict(todo)
+        with (self.folder / TRIALS).open("a", encoding="utf-8") as log:
+            for number, errors, sim_s in workers.map_unordered(_simulate, items):
+                u = us_by_n[number]
+                trial = Trial(
+                    number, g, tuple(float(x) for x in u), self.space.values(u),
+                    objective_m(list(errors)), errors, sim_s,
+                )  # fmt: skip
+                log.write(json.dumps(asdict(trial)) + "\n")
+                log.flush()
+                self.trials[number] = trial
+                if on_trial is not None:
+                    on_trial(trial)
+        self.cma.tell([(np.asarray(self.trials[n].u), self.trials[n].objective_m) for n in numbers])
+        self.generation += 1
 
     def best(self) -> Trial:
         return min(self.trials.values(), key=lambda t: (t.objective_m, t.number))

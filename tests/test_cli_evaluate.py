@@ -59,7 +59,7 @@ def test_help_shows_the_options_and_examples() -> None:
     [
         (
             ["--policy", "gpt"],
-            "--policy 'gpt': unknown policy; valid forms are 'expert', 'scripted'",
+            "--policy 'gpt': unknown policy; valid forms are 'expert', 'scripted[:noise=M,seed=N]'",
         ),
         (["--policy", "expert"], "--policy expert needs --experts DIR"),
         (

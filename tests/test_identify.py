@@ -118,6 +118,7 @@ def test_compare_is_a_paired_ratio_of_means():
     assert c is not None and c.ratio == pytest.approx(0.5)
     assert c.ratio_ci == pytest.approx((0.5, 0.5))  # every resample halves
     assert c.before_ci_m[0] <= c.before_m <= c.before_ci_m[1]
+    assert (c.before_median_m, c.after_median_m) == (0.04, 0.02)
     assert compare([], [], 0) is None
 
 

@@ -22,6 +22,9 @@ class Comparison:
     after_ci_m: tuple[float, float]
     ratio: float
     ratio_ci: tuple[float, float]
+    #: medians over episodes: the typical episode, apart from the few chaotic pushes
+    before_median_m: float
+    after_median_m: float
 
 
 def compare(before: Sequence[float], after: Sequence[float], seed: int) -> Comparison | None:
@@ -46,4 +49,6 @@ def compare(before: Sequence[float], after: Sequence[float], seed: int) -> Compa
         after_ci_m=ci(ma),
         ratio=float(a.mean() / max(b.mean(), 1e-12)),
         ratio_ci=ci(ratio),
+        before_median_m=float(np.median(b)),
+        after_median_m=float(np.median(a)),
     )

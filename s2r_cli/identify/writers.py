@@ -116,10 +116,10 @@ def report_markdown(result: IdentifyResult, comp: dict[str, Comparison | None]) 
         "",
         "## Held-out episodes (starting vs identified physics)",
         "",
-        "Means over the held-out episodes in cm, paired bootstrap 95 % CIs.",
+        "Means over the held-out episodes in cm, paired bootstrap 95 % CIs; medians apart.",
         "",
-        "| error | start | identified | identified / start |",
-        "|---|---|---|---|",
+        "| error | start | identified | identified / start | median, start | median, identified |",
+        "|---|---|---|---|---|---|",
     ]
     names = {
         "final_m": "pushed cube final position",
@@ -129,11 +129,12 @@ def report_markdown(result: IdentifyResult, comp: dict[str, Comparison | None]) 
     for key, name in names.items():
         c = comp[key]
         if c is None:
-            lines.append(f"| {name} | – | – | – |")
+            lines.append(f"| {name} | – | – | – | – | – |")
             continue
         lines.append(
             f"| {name} | {_ci(c, 'before')} | {_ci(c, 'after')} | "
-            f"{c.ratio:.2f} [{c.ratio_ci[0]:.2f}, {c.ratio_ci[1]:.2f}] |"
+            f"{c.ratio:.2f} [{c.ratio_ci[0]:.2f}, {c.ratio_ci[1]:.2f}] | "
+            f"{_cm(c.before_median_m)} | {_cm(c.after_median_m)} |"
         )
     lines += [
         "",

@@ -118,7 +118,8 @@ def _print(result: IdentifyResult, seed: int) -> None:
         console.print(
             f"held-out pushed-cube final error: {comp.before_m * 100:.2f} cm -> "
             f"{comp.after_m * 100:.2f} cm (x{comp.ratio:.2f}, 95 % CI "
-            f"{comp.ratio_ci[0]:.2f}-{comp.ratio_ci[1]:.2f}, {comp.n} episodes)"
+            f"{comp.ratio_ci[0]:.2f}-{comp.ratio_ci[1]:.2f}, {comp.n} episodes); median "
+            f"{comp.before_median_m * 100:.2f} -> {comp.after_median_m * 100:.2f} cm"
         )
     console.print(
         f"{len(result.trials)} trials, {result.sim_s_per_episode * 1000:.0f} ms per simulated "

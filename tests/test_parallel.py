@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import socket
 import sys
 import time
@@ -72,6 +73,16 @@ def test_ray_raises_the_tasks_own_exception(ray_head):
     spec = ParallelSpec(ray_address=ray_head.address)
     with pytest.raises(ValueError, match="item 3: refused"):
         list(run_unordered(spec, work.init, (0,), work.fail_on_three, range(6)))
+
+
+def test_leaving_the_cluster_restores_the_sigterm_handler(ray_head):
+    ray_connect.disconnect()
+    before = signal.getsignal(signal.SIGTERM)
+    spec = ParallelSpec(ray_address=ray_head.address)
+    assert [r[0] for r in run_unordered(spec, work.init, (1,), work.add_offset, [1])] == [2]
+    assert signal.getsignal(signal.SIGTERM) is not before  # ray.init installs its own
+    ray_connect.disconnect()
+    assert signal.getsignal(signal.SIGTERM) == before
 
 
 def test_closing_a_ray_run_early_cancels_its_pending_tasks(ray_head):

@@ -8,7 +8,10 @@ stays silent is one line naming the address, within :data:`PROBE_TIMEOUT_S`.
 
 from __future__ import annotations
 
+import signal
 import socket
+import sys
+import threading
 from types import ModuleType
 from typing import Any
 
@@ -21,6 +24,7 @@ _H2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + b"\x00\x00\x00\x04\x00\x00\x
 _H2_SETTINGS = 0x4
 
 _connected: str | None = None  # the address this process is connected to
+_sigterm_before: Any = None  # ray.init installs its own SIGTERM handler; disconnect restores
 
 
 def import_ray(address: str) -> ModuleType:
@@ -71,7 +75,7 @@ def probe_head(address: str, timeout_s: float | None = None) -> None:
 
 def connect(address: str) -> Any:
     """Connect this process to the cluster at ``address`` (once; again if it changes)."""
-    global _connected
+    global _connected, _sigterm_before
     ray = import_ray(address)
     if ray.is_initialized() and _connected == address:
         return ray
@@ -79,6 +83,8 @@ def connect(address: str) -> Any:
         ray.shutdown()
     if address != "auto" and not address.startswith("ray://"):
         probe_head(address)
+    if threading.current_thread() is threading.main_thread():
+        _sigterm_before = signal.getsignal(signal.SIGTERM)
     try:
         # Workers' output stays on their nodes (it would tear the progress bar); errors come
         # back as exceptions.
@@ -94,10 +100,10 @@ def connect(address: str) -> Any:
 
 def disconnect() -> None:
     """Leave the cluster (the next :func:`connect` starts anew); nothing if not connected."""
-    global _connected
-    import sys
-
+    global _connected, _sigterm_before
     ray = sys.modules.get("ray")
     if ray is not None and ray.is_initialized():
         ray.shutdown()
-    _connected = None
+    if _sigterm_before is not None and threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _sigterm_before)
+    _connected, _sigterm_before = None, None

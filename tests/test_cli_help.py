@@ -46,6 +46,7 @@ def test_all_commands_are_checked() -> None:
         "export-lerobot",
         "gap-report",
         "rank-agreement",
+        "identify",
     }
 
 

@@ -102,7 +102,22 @@ def _has_aborted(cmd: list[str]) -> bool:
     if not index.is_file():
         return False
     episodes = json.loads(index.read_text()).get("episodes", [])
-    return any(e.get("status") == "aborted" for e in episodes)
+    wanted = _ids(cmd[cmd.index("--episodes") + 1]) if "--episodes" in cmd else None
+    return any(
+        e.get("status") == "aborted" and (wanted is None or e.get("episode_id") in wanted)
+        for e in episodes
+    )
+
+
+def _ids(spec: str) -> set[int] | None:
+    """The ids of a replay ``--episodes`` spec (``None``: all)."""
+    if spec.strip() == "all":
+        return None
+    out: set[int] = set()
+    for part in spec.split(","):
+        a, _, b = part.partition("-")
+        out.update(range(int(a), int(b or a) + 1))
+    return out
 
 
 def camera_set(args: argparse.Namespace) -> list[str]:

@@ -131,3 +131,15 @@ def test_corrupt_episode_file_is_named(tmp_path):
     bad.write_bytes(b"PK\x03\x04garbage")
     with pytest.raises(Exception, match="episode_000000.npz: not a readable episode file"):
         load_episode(bad)
+
+
+def test_ray_auto_without_a_cluster_is_one_line_and_writes_nothing(tmp_path, monkeypatch):
+    """``auto`` finds a cluster by RAY_ADDRESS or a Ray head running on this machine: none here
+    (the Ray tests' heads live in their own modules)."""
+    pytest.importorskip("ray")
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    result = run("generate-experts", "-n", "1", "--out", str(tmp_path / "x"), "--ray", "auto")
+    assert result.exit_code == 1
+    assert "--ray auto: no Ray cluster found from this node" in result.output
+    assert "pass the head's HOST:PORT" in result.output
+    assert not (tmp_path / "x").exists()

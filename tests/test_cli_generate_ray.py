@@ -118,6 +118,7 @@ def test_an_unreachable_head_is_one_line_naming_the_address(tmp_path):
     assert result.exit_code == 1
     assert f"--ray {address}: cannot reach the Ray head (connection refused)" in result.output
     assert "Traceback" not in result.output
+    assert not (tmp_path / "x").exists()  # it failed before writing anything
 
 
 def test_a_missing_ray_extra_says_how_to_install_it(tmp_path, monkeypatch):

@@ -37,7 +37,7 @@ from s2r_cli.experts.expert_set import (
 )
 from s2r_cli.experts.scripted import ScriptedPusher
 from s2r_cli.geometry.kinematics import FR3Kinematics
-from s2r_cli.parallel import ParallelSpec, run_unordered
+from s2r_cli.parallel import ParallelSpec, prepare, run_unordered
 from s2r_cli.recording.trace import TraceRecorder
 from s2r_cli.tasks import Task, judge_success, sample_scene
 
@@ -253,7 +253,7 @@ def generate_expert_set(
     ``on_outcome`` feed a progress display. ``workers`` local processes, or the Ray cluster at
     ``ray_address`` ("auto" or HOST:PORT); the files are the same either way."""
     engine = ParallelSpec(workers, ray_address)
-    engine.check()
+    prepare(engine)  # an unreachable cluster fails before --out is touched
     specs = episode_specs(tasks, n_per_task, shard)
     base = Manifest(
         s2r_version=__version__,

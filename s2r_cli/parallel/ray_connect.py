@@ -89,7 +89,14 @@ def connect(address: str) -> Any:
         # Workers' output stays on their nodes (it would tear the progress bar); errors come
         # back as exceptions.
         ray.init(address=address, log_to_driver=False, configure_logging=False)
-    except Exception as exc:  # ConnectionError, version mismatch (RuntimeError), ...
+    except ConnectionError:
+        if address != "auto":
+            raise ClusterError(f"--ray {address}: cannot connect to the Ray cluster") from None
+        raise ClusterError(
+            "--ray auto: no Ray cluster found from this node (none started here with "
+            "`ray start`, RAY_ADDRESS unset); pass the head's HOST:PORT"
+        ) from None
+    except Exception as exc:  # a version mismatch (RuntimeError), ...
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ClusterError(
             f"--ray {address}: cannot connect to the Ray cluster ({first})"

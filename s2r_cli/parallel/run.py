@@ -12,6 +12,16 @@ T = TypeVar("T")
 R = TypeVar("R")
 
 
+def prepare(spec: ParallelSpec) -> None:
+    """Check ``spec`` and reach its Ray cluster now (once per process), so that a command can
+    fail before it writes anything; nothing to do for the local engines."""
+    spec.check()
+    if spec.ray_address is not None:
+        from s2r_cli.parallel.ray_connect import connect
+
+        connect(spec.ray_address)
+
+
 def run_unordered(
     spec: ParallelSpec,
     init: Callable[..., None],

@@ -46,6 +46,9 @@ class IdentifyRequest:
     population: int | None = None  # None: CMA-ES's default, 4 + 3 ln(d)
     seed: int = 0
     held_out_fraction: float = 0.5
+    #: episodes whose simulated outcome moves more than this (m) under a 1 mm placement
+    #: change are left out of the fit (see :mod:`s2r_cli.identify.sensitivity`); None: none
+    chaotic_above_m: float | None = 0.01
     parallel: ParallelSpec = field(default_factory=ParallelSpec)
     resume: bool = False
     overwrite: bool = False
@@ -72,6 +75,10 @@ class IdentifyResult:
     top: tuple[Trial, ...]
     trials: tuple[Trial, ...]
     fit_ids: tuple[int, ...]
+    #: placement spread of every episode (m) and those left out of the fit for it
+    spread_m: dict[int, float]
+    chaotic_ids: tuple[int, ...]
+    chaotic_above_m: float | None
     held_out: tuple[HeldOutEpisode, ...]
     fit_before: tuple[EpisodeError, ...]
     skipped: tuple[SkippedEpisode, ...]
@@ -92,6 +99,7 @@ def _settings(req: IdentifyRequest, start: SimPhysicsConfig) -> dict[str, Any]:
         "population": req.population,
         "seed": req.seed,
         "held_out_fraction": req.held_out_fraction,
+        "chaotic_above_m": req.chaotic_above_m,
         "start": start.model_dump(mode="json"),
     }
 
@@ -159,9 +167,11 @@ def _replay_held_out(
 
 def identify(req: IdentifyRequest, progress: Progress | None = None) -> IdentifyResult:
     """Run (or resume) the study of ``req`` and write its outputs in ``req.out``."""
-    from s2r_cli.identify.study import evaluate
+    from s2r_cli.identify.study import evaluate, sensitivities
     from s2r_cli.identify.writers import write_outputs
 
+    if req.chaotic_above_m is not None and not req.chaotic_above_m > 0:
+        raise InputError(f"--chaotic-above {req.chaotic_above_m}: expected a distance > 0 (m)")
     if req.generations < 1:
         raise InputError(f"--generations {req.generations}: expected a positive integer")
     if req.population is not None and req.population < 4:
@@ -178,8 +188,22 @@ def identify(req: IdentifyRequest, progress: Progress | None = None) -> Identify
         req.session,
         progress=None if progress is None else (lambda i, n: progress("loading", i, n)),
     )
-    fit, held_out = split_episodes(measured.episodes, req.held_out_fraction, req.seed)
+    fit_all, held_out = split_episodes(measured.episodes, req.held_out_fraction, req.seed)
     _prepare(req, _settings(req, start))
+    if progress is not None:
+        progress("sensitivity", 0, None)
+    spread = sensitivities(config, measured.episodes, start, req.parallel)
+    if progress is not None:
+        progress("sensitivity", len(spread), len(spread))
+    limit = req.chaotic_above_m
+    chaotic = tuple(sorted(i for i, s in spread.items() if limit is not None and s > limit))
+    fit = tuple(e for e in fit_all if e.episode_id not in chaotic)
+    if not fit:
+        raise InputError(
+            f"--chaotic-above {limit}: every fit episode's outcome moves more than that under a "
+            f"1 mm placement change ({', '.join(f'{spread[e.episode_id]:.3f} m' for e in fit_all)}); "
+            "raise it or record more episodes"
+        )
 
     ((fit_before, _),) = evaluate(config, fit, [start], ParallelSpec())
     study = Study(req.out / "study", req.space, start, req.seed, req.generations, req.population)
@@ -211,6 +235,9 @@ def identify(req: IdentifyRequest, progress: Progress | None = None) -> Identify
         top=tuple(study.top()),
         trials=trials,
         fit_ids=tuple(e.episode_id for e in fit),
+        spread_m=spread,
+        chaotic_ids=chaotic,
+        chaotic_above_m=limit,
         held_out=held,
         fit_before=fit_before,
         skipped=measured.skipped,

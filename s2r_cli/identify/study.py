@@ -79,6 +79,26 @@ def _simulate(
     return number, errors, time.perf_counter() - t0
 
 
+def _sensitivity(item: tuple[int, str]) -> tuple[int, float]:
+    from s2r_cli.identify.sensitivity import placement_spread_m
+
+    episode_id, physics_json = item
+    phys = SimPhysicsConfig.model_validate_json(physics_json)
+    return episode_id, placement_spread_m(_REPLAYER, _EPISODES[episode_id], phys)
+
+
+def sensitivities(
+    config: Config,
+    episodes: Sequence[MeasuredEpisode],
+    phys: SimPhysicsConfig,
+    parallel: ParallelSpec,
+) -> dict[int, float]:
+    """:func:`~s2r_cli.identify.sensitivity.placement_spread_m` of every episode (m)."""
+    items = [(e.episode_id, phys.model_dump_json()) for e in episodes]
+    init_args = (config.model_dump_json(), tuple(episodes))
+    return dict(run_unordered(parallel, _init, init_args, _sensitivity, items))
+
+
 def evaluate(
     config: Config,
     episodes: Sequence[MeasuredEpisode],

@@ -26,8 +26,15 @@ def overlay(result: IdentifyResult) -> dict[str, Any]:
     return {"sim": {"physics": values}}
 
 
-def comparisons(result: IdentifyResult, seed: int) -> dict[str, Comparison | None]:
-    h = result.held_out
+def comparisons(
+    result: IdentifyResult, seed: int, stable_only: bool = False
+) -> dict[str, Comparison | None]:
+    """Held-out comparisons; ``stable_only``: without the chaotic episodes."""
+    h = [
+        e
+        for e in result.held_out
+        if not (stable_only and e.episode.episode_id in result.chaotic_ids)
+    ]
     return {
         "final_m": compare([e.before.final_m for e in h], [e.after.final_m for e in h], seed),
         "frechet_m": compare([e.before.frechet_m for e in h], [e.after.frechet_m for e in h], seed),
@@ -70,6 +77,13 @@ def write_outputs(result: IdentifyResult, seed: int) -> None:
             "best_fit": result.best.objective_m,
         },
         "held_out": {k: (None if c is None else c.__dict__) for k, c in comp.items()},
+        "held_out_stable": {
+            k: (None if c is None else c.__dict__)
+            for k, c in comparisons(result, seed, True).items()
+        },
+        "chaotic_above_m": result.chaotic_above_m,
+        "placement_spread_m": {str(k): v for k, v in sorted(result.spread_m.items())},
+        "chaotic_episodes": list(result.chaotic_ids),
         "fit_episodes": list(result.fit_ids),
         "held_out_episodes": [
             {
@@ -93,7 +107,9 @@ def write_outputs(result: IdentifyResult, seed: int) -> None:
 
     plot_objective(result, figures / "objective.png")
     plot_cube_paths(result, figures / "cube_paths.png")
-    write_text_atomic(out / "report.md", report_markdown(result, comp))
+    write_text_atomic(
+        out / "report.md", report_markdown(result, comp, comparisons(result, seed, True))
+    )
 
 
 def _cm(m: float) -> str:
@@ -105,7 +121,12 @@ def _ci(c: Comparison, which: str) -> str:
     return f"{_cm(v)} [{_cm(lo)}, {_cm(hi)}]"
 
 
-def report_markdown(result: IdentifyResult, comp: dict[str, Comparison | None]) -> str:
+def report_markdown(
+    result: IdentifyResult,
+    comp: dict[str, Comparison | None],
+    stable: dict[str, Comparison | None],
+) -> str:
+    held_ids = {e.episode.episode_id for e in result.held_out}
     lines = [
         "# s2r identify",
         "",
@@ -126,8 +147,9 @@ def report_markdown(result: IdentifyResult, comp: dict[str, Comparison | None]) 
         "frechet_m": "pushed cube path (Fréchet)",
         "total_m": "objective (final + Fréchet + other cube)",
     }
-    for key, name in names.items():
-        c = comp[key]
+    rows = [(comp[k], n) for k, n in names.items()]
+    rows.append((stable["final_m"], "pushed cube final position, stable episodes only"))
+    for c, name in rows:
         if c is None:
             lines.append(f"| {name} | – | – | – | – | – |")
             continue
@@ -160,13 +182,24 @@ def report_markdown(result: IdentifyResult, comp: dict[str, Comparison | None]) 
         "",
         "## Per held-out episode (cm)",
         "",
-        "| episode | task | final, start | final, identified | Fréchet, start | Fréchet, identified |",
-        "|---|---|---|---|---|---|",
+        f"Spread: how far the pushed cube's simulated end moves when its placement moves by "
+        f"1 mm (start physics); above {_cm(result.chaotic_above_m or float('inf'))} cm an "
+        "episode is chaotic and left out of the fit"
+        + (
+            f" (fit episodes left out: {list(sorted(set(result.chaotic_ids) - held_ids))})."
+            if set(result.chaotic_ids) - held_ids
+            else "."
+        ),
+        "",
+        "| episode | task | spread | final, start | final, identified | Fréchet, start | Fréchet, identified |",
+        "|---|---|---|---|---|---|---|",
     ]
     for e in result.held_out:
+        eid = e.episode.episode_id
         lines.append(
-            f"| {e.episode.episode_id} | {e.episode.task} | {_cm(e.before.final_m)} | "
-            f"{_cm(e.after.final_m)} | {_cm(e.before.frechet_m)} | {_cm(e.after.frechet_m)} |"
+            f"| {eid} | {e.episode.task} | {_cm(result.spread_m.get(eid, float('nan')))} | "
+            f"{_cm(e.before.final_m)} | {_cm(e.after.final_m)} | {_cm(e.before.frechet_m)} | "
+            f"{_cm(e.after.frechet_m)} |"
         )
     if result.skipped:
         lines += ["", "## Left out", ""]

@@ -46,6 +46,14 @@ def identify(
     held_out: Annotated[
         float, typer.Option("--held-out", help="Fraction of each task's episodes held out.")
     ] = 0.5,
+    chaotic_above: Annotated[
+        float,
+        typer.Option(
+            "--chaotic-above",
+            help="Leave out of the fit the episodes whose simulated end moves more than this "
+            "(m) when the cube's placement moves 1 mm (chaotic off-centre pushes).",
+        ),
+    ] = 0.01,
     seed: Annotated[int, typer.Option(help="Seed of the split and of CMA-ES.")] = 0,
     workers: Annotated[
         int, typer.Option("--workers", "-j", help="Worker processes for the trials.")
@@ -88,6 +96,7 @@ def identify(
         population=population,
         seed=seed,
         held_out_fraction=held_out,
+        chaotic_above_m=chaotic_above,
         parallel=ParallelSpec(workers=workers, ray_address=ray),
         resume=resume,
         overwrite=overwrite,
@@ -113,6 +122,17 @@ def _print(result: IdentifyResult, seed: int) -> None:
             key, f"{getattr(result.start, key)}", f"{getattr(result.identified, key):.4g}"
         )
     console.print(table)
+    if result.chaotic_ids:
+        console.print(
+            f"chaotic (left out of the fit, reported apart): episodes {list(result.chaotic_ids)}"
+        )
+    stable = comparisons(result, seed, stable_only=True)["final_m"]
+    if stable is not None and result.chaotic_ids:
+        console.print(
+            f"held-out, stable episodes only: {stable.before_m * 100:.2f} cm -> "
+            f"{stable.after_m * 100:.2f} cm (x{stable.ratio:.2f}, 95 % CI "
+            f"{stable.ratio_ci[0]:.2f}-{stable.ratio_ci[1]:.2f}, {stable.n} episodes)"
+        )
     comp = comparisons(result, seed)["final_m"]
     if comp is not None:
         console.print(

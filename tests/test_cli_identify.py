@@ -19,7 +19,8 @@ from s2r_cli.rollout.replay import replay_session
 from s2r_cli.storage.session import Session
 
 runner = CliRunner()
-FAST = ("--generations", "1", "--population", "4", "-j", "1")
+#: a small study; --chaotic-above 1 m keeps both episodes in whatever the lab's run made of them
+FAST = ("--generations", "1", "--population", "4", "-j", "1", "--chaotic-above", "1.0")
 
 
 def run(*args: str):  # type: ignore[no-untyped-def]
@@ -96,7 +97,7 @@ def test_identify_writes_its_files_and_resumes(expert_set_two, lab_session, tmp_
     again = run(*args, *FAST, "--resume")
     assert again.exit_code == 0, again.output
     assert json.loads((out / "identify.json").read_text())["parameters"] == doc["parameters"]
-    changed = run(*args, "--generations", "2", "--population", "4", "-j", "1", "--resume")
+    changed = run(*args, *FAST[2:], "--generations", "2", "--resume")
     assert "the study was started with other generations" in error_line(changed)
 
 

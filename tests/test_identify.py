@@ -183,3 +183,26 @@ def test_identification_shrinks_the_held_out_error_and_resumes(known_world, tmp_
 
     with pytest.raises(InputError, match="started with other generations"):
         identify(IdentifyRequest(**{**cut.__dict__, "resume": True, "generations": 4}))
+
+
+def test_sensitivity_measures_the_spread_and_leaves_chaotic_episodes_out(known_world, tmp_path):
+    from s2r_cli.identify.sensitivity import placement_spread_m, shifted
+
+    experts, real = known_world
+    ep = load_measured(experts, real).episodes[0]
+    moved = shifted(ep, 0.001, -0.002)
+    assert moved.object_poses[0, ep.pushed, :2] == pytest.approx(
+        ep.object_poses[0, ep.pushed, :2] + [0.001, -0.002]
+    )
+    assert np.array_equal(moved.object_poses[1:], ep.object_poses[1:])
+    replayer = PhysicsReplayer(Config())
+    spread = placement_spread_m(replayer, ep, SimPhysicsConfig())
+    replayer.close()
+    assert 0.0 < spread < 0.05
+    space = parse_space(["cube_mass_kg"])
+    with pytest.raises(InputError, match="every fit episode's outcome moves more than that"):
+        identify(
+            IdentifyRequest(
+                experts, real, tmp_path / "f", space, generations=1, chaotic_above_m=1e-9
+            )
+        )

@@ -61,8 +61,6 @@ class SkippedEpisode:
 class MeasuredSet:
     episodes: tuple[MeasuredEpisode, ...]
     skipped: tuple[SkippedEpisode, ...]
-    #: the session's recorded configuration (its ``sim`` section is where a fit starts)
-    config: dict[str, object]
 
 
 def load_measured(
@@ -140,4 +138,4 @@ def load_measured(
     if not out:
         first = f": episode {skipped[0].episode_id}: {skipped[0].reason}" if skipped else ""
         raise SessionError(f"--session {session_dir}: no episode can be used{first}")
-    return MeasuredSet(tuple(out), tuple(skipped), dict(session.info.config))
+    return MeasuredSet(tuple(out), tuple(skipped))

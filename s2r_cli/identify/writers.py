@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -206,7 +205,3 @@ def report_markdown(
         lines += [f"- episode {s.episode_id}: {s.reason}" for s in result.skipped]
     lines += ["", f"Use it: `--config {Path(result.out) / 'identified.yaml'}`.", ""]
     return "\n".join(lines)
-
-
-def load_result_json(path: Path) -> dict[str, Any]:
-    return dict(json.loads(path.read_text(encoding="utf-8")))

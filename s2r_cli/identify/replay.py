@@ -21,7 +21,7 @@ from s2r_cli.backends.base import F64
 from s2r_cli.backends.sim.backend import SimBackend
 from s2r_cli.backends.sim.params import sim_params_from_config
 from s2r_cli.backends.sim.quiet_pybullet import p
-from s2r_cli.backends.sim.scene import FR3_TAU_MAX_NM, apply_cube_physics
+from s2r_cli.backends.sim.scene import FR3_TAU_MAX_NM, apply_physics
 from s2r_cli.config import Config, SimPhysicsConfig
 from s2r_cli.identify.episodes import MeasuredEpisode
 
@@ -51,16 +51,7 @@ class PhysicsReplayer:
         """Write ``phys`` into the engine (cubes, table, fingers); kept across resets."""
         if phys == self._phys:
             return
-        cid, ids = self._sim.cid, self._sim.ids
-        for body in ids.cubes.values():
-            apply_cube_physics(cid, body, phys)
-        p.changeDynamics(
-            ids.table, -1, lateralFriction=phys.table_lateral_friction, physicsClientId=cid
-        )
-        for j in ids.finger_joints:
-            p.changeDynamics(
-                ids.robot, j, lateralFriction=phys.finger_lateral_friction, physicsClientId=cid
-            )
+        apply_physics(self._sim.cid, self._sim.ids, phys)
         self._phys = phys
 
     def simulate(self, ep: MeasuredEpisode, phys: SimPhysicsConfig) -> F64:

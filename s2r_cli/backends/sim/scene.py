@@ -228,8 +228,6 @@ def build_scene(
         p.GEOM_BOX, halfExtents=half, rgbaColor=list(params.table_rgba), physicsClientId=cid
     )
     table = p.createMultiBody(0.0, t_col, t_vis, centre, physicsClientId=cid)
-    phys = params.physics
-    p.changeDynamics(table, -1, lateralFriction=phys.table_lateral_friction, physicsClientId=cid)
 
     robot = p.loadURDF(
         f"{data}/{params.urdf}",
@@ -256,10 +254,6 @@ def build_scene(
         p.changeDynamics(
             robot, j, jointLowerLimit=float(lo), jointUpperLimit=float(hi), physicsClientId=cid
         )
-    for j in fingers:
-        p.changeDynamics(
-            robot, j, lateralFriction=phys.finger_lateral_friction, physicsClientId=cid
-        )
 
     cubes: dict[str, int] = {}
     h = params.cube_size_m / 2
@@ -270,14 +264,30 @@ def build_scene(
         c_vis = p.createVisualShape(
             p.GEOM_BOX, halfExtents=[h, h, h], rgbaColor=list(rgba), physicsClientId=cid
         )
-        body = p.createMultiBody(phys.cube_mass_kg, c_col, c_vis, [x, y, h], physicsClientId=cid)
-        apply_cube_physics(cid, body, phys)
+        body = p.createMultiBody(
+            params.physics.cube_mass_kg, c_col, c_vis, [x, y, h], physicsClientId=cid
+        )
         cubes[name] = body
-    return SceneIds(robot, table, floor, cubes, arm, fingers, hand)
+    ids = SceneIds(robot, table, floor, cubes, arm, fingers, hand)
+    apply_physics(cid, ids, params.physics)
+    return ids
 
 
-def apply_cube_physics(cid: int, body: int, phys: SimPhysicsConfig) -> None:
-    """Write a cube's contact physics into the engine (at build, and when a fit changes it)."""
+def apply_physics(cid: int, ids: SceneIds, phys: SimPhysicsConfig) -> None:
+    """Write ``phys`` into the engine: the cubes, the table, the fingers. At build, and again
+    whenever a fit tries other physics (the values survive ``restoreState``)."""
+    for body in ids.cubes.values():
+        _apply_cube_physics(cid, body, phys)
+    p.changeDynamics(
+        ids.table, -1, lateralFriction=phys.table_lateral_friction, physicsClientId=cid
+    )
+    for j in ids.finger_joints:
+        p.changeDynamics(
+            ids.robot, j, lateralFriction=phys.finger_lateral_friction, physicsClientId=cid
+        )
+
+
+def _apply_cube_physics(cid: int, body: int, phys: SimPhysicsConfig) -> None:
     extra: dict[str, float] = {}
     if phys.contact_stiffness_n_m is not None and phys.contact_damping is not None:
         extra = {

@@ -29,6 +29,7 @@ from s2r_cli.identify.params import ParameterSpace
 from s2r_cli.identify.split import split_episodes
 from s2r_cli.identify.study import Study, Trial
 from s2r_cli.parallel import ParallelSpec
+from s2r_cli.parallel.workers import Workers
 from s2r_cli.storage.atomic import write_text_atomic
 
 SETTINGS = "settings.json"
@@ -167,7 +168,7 @@ def _replay_held_out(
 
 def identify(req: IdentifyRequest, progress: Progress | None = None) -> IdentifyResult:
     """Run (or resume) the study of ``req`` and write its outputs in ``req.out``."""
-    from s2r_cli.identify.study import evaluate, sensitivities
+    from s2r_cli.identify.study import evaluate, init_args, init_worker, sensitivities
     from s2r_cli.identify.writers import write_outputs
 
     if req.chaotic_above_m is not None and not req.chaotic_above_m > 0:
@@ -190,33 +191,35 @@ def identify(req: IdentifyRequest, progress: Progress | None = None) -> Identify
     )
     fit_all, held_out = split_episodes(measured.episodes, req.held_out_fraction, req.seed)
     _prepare(req, _settings(req, start))
-    if progress is not None:
-        progress("sensitivity", 0, None)
-    spread = sensitivities(config, measured.episodes, start, req.parallel)
-    if progress is not None:
-        progress("sensitivity", len(spread), len(spread))
-    limit = req.chaotic_above_m
-    chaotic = tuple(sorted(i for i, s in spread.items() if limit is not None and s > limit))
-    fit = tuple(e for e in fit_all if e.episode_id not in chaotic)
-    if not fit:
-        raise InputError(
-            f"--chaotic-above {limit}: every fit episode's outcome moves more than that under a "
-            f"1 mm placement change ({', '.join(f'{spread[e.episode_id]:.3f} m' for e in fit_all)}); "
-            "raise it or record more episodes"
+    with Workers(req.parallel, init_worker, init_args(config, measured.episodes)) as workers:
+        if progress is not None:
+            progress("sensitivity", 0, None)
+        spread = sensitivities(workers, measured.episodes, start)
+        if progress is not None:
+            progress("sensitivity", len(spread), len(spread))
+        limit = req.chaotic_above_m
+        chaotic = tuple(sorted(i for i, s in spread.items() if limit is not None and s > limit))
+        fit = tuple(e for e in fit_all if e.episode_id not in chaotic)
+        if not fit:
+            raise InputError(
+                f"--chaotic-above {limit}: every fit episode's outcome moves more than that "
+                "under a 1 mm placement change ("
+                + ", ".join(f"{spread[e.episode_id]:.3f} m" for e in fit_all)
+                + "); raise it or record more episodes"
+            )
+        fit_before = evaluate(workers, fit, start)
+        study = Study(
+            req.out / "study", req.space, start, req.seed, req.generations, req.population
         )
-
-    ((fit_before, _),) = evaluate(config, fit, [start], ParallelSpec())
-    study = Study(req.out / "study", req.space, start, req.seed, req.generations, req.population)
-    total = req.generations * study.population
-    if progress is not None:
-        progress("trials", len(study.trials), total)
-    n_before, t_study = len(study.trials), time.perf_counter()
-    study.run(
-        config,
-        fit,
-        req.parallel,
-        None if progress is None else (lambda _t: progress("trials", len(study.trials), total)),
-    )
+        total = req.generations * study.population
+        if progress is not None:
+            progress("trials", len(study.trials), total)
+        n_before, t_study = len(study.trials), time.perf_counter()
+        study.run(
+            workers,
+            fit,
+            None if progress is None else (lambda _t: progress("trials", len(study.trials), total)),
+        )
     t_study = time.perf_counter() - t_study
     n_run = len(study.trials) - n_before
     best = study.best()

@@ -33,7 +33,6 @@ from s2r_cli.errors import InputError
 from s2r_cli.identify.episodes import MeasuredEpisode
 from s2r_cli.identify.objective import EpisodeError, objective_m
 from s2r_cli.identify.params import ParameterSpace
-from s2r_cli.parallel import ParallelSpec, run_unordered
 from s2r_cli.parallel.workers import Workers
 
 STATE = "state.pkl"
@@ -59,7 +58,7 @@ _REPLAYER: Any = None
 _EPISODES: dict[int, MeasuredEpisode] = {}
 
 
-def _init(config_json: str, episodes: tuple[MeasuredEpisode, ...]) -> None:
+def init_worker(config_json: str, episodes: tuple[MeasuredEpisode, ...]) -> None:
     global _REPLAYER, _EPISODES
     from s2r_cli.identify.replay import PhysicsReplayer
 
@@ -87,36 +86,29 @@ def _sensitivity(item: tuple[int, str]) -> tuple[int, float]:
     return episode_id, placement_spread_m(_REPLAYER, _EPISODES[episode_id], phys)
 
 
+def init_args(
+    config: Config, episodes: Sequence[MeasuredEpisode]
+) -> tuple[str, tuple[MeasuredEpisode, ...]]:
+    """What every worker of a study is started with (:func:`init_worker`): the config and every
+    episode the study's items name."""
+    return config.model_dump_json(), tuple(episodes)
+
+
 def sensitivities(
-    config: Config,
-    episodes: Sequence[MeasuredEpisode],
-    phys: SimPhysicsConfig,
-    parallel: ParallelSpec,
+    workers: Workers, episodes: Sequence[MeasuredEpisode], phys: SimPhysicsConfig
 ) -> dict[int, float]:
     """:func:`~s2r_cli.identify.sensitivity.placement_spread_m` of every episode (m)."""
     items = [(e.episode_id, phys.model_dump_json()) for e in episodes]
-    init_args = (config.model_dump_json(), tuple(episodes))
-    return dict(run_unordered(parallel, _init, init_args, _sensitivity, items))
+    return dict(workers.map_unordered(_sensitivity, items))
 
 
 def evaluate(
-    config: Config,
-    episodes: Sequence[MeasuredEpisode],
-    candidates: Sequence[SimPhysicsConfig],
-    parallel: ParallelSpec,
-    on_done: Callable[[int], None] | None = None,
-) -> list[tuple[tuple[EpisodeError, ...], float]]:
-    """Simulate every episode under every candidate; ``(errors, sim_s)`` in candidate order."""
-    ids = tuple(e.episode_id for e in episodes)
-    items = [(n, c.model_dump_json(), ids) for n, c in enumerate(candidates)]
-    out: dict[int, tuple[tuple[EpisodeError, ...], float]] = {}
-    for number, errors, sim_s in run_unordered(
-        parallel, _init, (config.model_dump_json(), tuple(episodes)), _simulate, items
-    ):
-        out[number] = (errors, sim_s)
-        if on_done is not None:
-            on_done(number)
-    return [out[n] for n in range(len(candidates))]
+    workers: Workers, episodes: Sequence[MeasuredEpisode], phys: SimPhysicsConfig
+) -> tuple[EpisodeError, ...]:
+    """Every episode simulated under ``phys``, scored."""
+    item = (0, phys.model_dump_json(), tuple(e.episode_id for e in episodes))
+    ((_, errors, _),) = workers.map_unordered(_simulate, [item])
+    return errors
 
 
 # -- the study ----------------------------------------------------------------------------------
@@ -193,17 +185,14 @@ class Study:
 
     def run(
         self,
-        config: Config,
+        workers: Workers,
         episodes: Sequence[MeasuredEpisode],
-        parallel: ParallelSpec,
         on_trial: Callable[[Trial], None] | None = None,
     ) -> None:
-        """Run the remaining generations (resuming the one that was cut short); the workers
-        start once for the whole study."""
-        init_args = (config.model_dump_json(), tuple(episodes))
-        with Workers(parallel, _init, init_args) as workers:
-            while not self.done:
-                self._generation(workers, episodes, on_trial)
+        """Run the remaining generations (resuming the one that was cut short) on ``workers``,
+        started with :func:`init_args` of these episodes."""
+        while not self.done:
+            self._generation(workers, episodes, on_trial)
         self._save_state()
 
     def _generation(

@@ -24,6 +24,7 @@ from s2r_cli.config import Config, SimPhysicsConfig
 from s2r_cli.errors import InputError
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.identify.episodes import MeasuredEpisode, SkippedEpisode, load_measured
+from s2r_cli.identify.held_out import HeldOutComparison, compare_held_out
 from s2r_cli.identify.objective import EpisodeError, episode_error
 from s2r_cli.identify.params import ParameterSpace
 from s2r_cli.identify.split import split_episodes
@@ -80,6 +81,7 @@ class IdentifyResult:
     spread_m: dict[int, float]
     chaotic_ids: tuple[int, ...]
     chaotic_above_m: float | None
+    comparison: HeldOutComparison
     held_out: tuple[HeldOutEpisode, ...]
     fit_before: tuple[EpisodeError, ...]
     skipped: tuple[SkippedEpisode, ...]
@@ -241,6 +243,9 @@ def identify(req: IdentifyRequest, progress: Progress | None = None) -> Identify
         spread_m=spread,
         chaotic_ids=chaotic,
         chaotic_above_m=limit,
+        comparison=compare_held_out(
+            [(e.episode.episode_id, e.before, e.after) for e in held], chaotic, req.seed
+        ),
         held_out=held,
         fit_before=fit_before,
         skipped=measured.skipped,
@@ -248,5 +253,5 @@ def identify(req: IdentifyRequest, progress: Progress | None = None) -> Identify
         sim_s_per_episode=sim_s / max(n_sims, 1),
         trials_per_min=n_run / t_study * 60.0 if n_run else 0.0,
     )
-    write_outputs(result, req.seed)
+    write_outputs(result)
     return result

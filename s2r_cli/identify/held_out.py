@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from s2r_cli.identify.objective import EpisodeError
+
 #: bootstrap resamples of the held-out episodes
 N_BOOTSTRAP = 2000
 
@@ -52,3 +54,37 @@ def compare(before: Sequence[float], after: Sequence[float], seed: int) -> Compa
         before_median_m=float(np.median(b)),
         after_median_m=float(np.median(a)),
     )
+
+
+#: the per-episode errors compared: ``EpisodeError`` attribute -> what it is
+ERRORS = ("final_m", "frechet_m", "total_m")
+
+
+@dataclass(frozen=True)
+class HeldOutComparison:
+    """Start vs identified physics on the held-out episodes, per error of :data:`ERRORS`:
+    over all of them, and over the stable ones (the chaotic left out)."""
+
+    all: dict[str, Comparison | None]
+    stable: dict[str, Comparison | None]
+
+
+def compare_held_out(
+    pairs: Sequence[tuple[int, EpisodeError, EpisodeError]],
+    chaotic_ids: Sequence[int],
+    seed: int,
+) -> HeldOutComparison:
+    """``pairs``: ``(episode_id, before, after)`` per held-out episode."""
+
+    def per_error(
+        subset: list[tuple[int, EpisodeError, EpisodeError]],
+    ) -> dict[str, Comparison | None]:
+        return {
+            k: compare(
+                [getattr(b, k) for _, b, _ in subset], [getattr(a, k) for _, _, a in subset], seed
+            )
+            for k in ERRORS
+        }
+
+    stable = [x for x in pairs if x[0] not in set(chaotic_ids)]
+    return HeldOutComparison(per_error(list(pairs)), per_error(stable))

@@ -100,7 +100,7 @@ class ParameterSpace:
             if v is None:
                 v = math.sqrt(p.low * p.high) if p.log else (p.low + p.high) / 2
             v = min(max(float(v), p.low), p.high)
-            u.append(p.unit_of(v) if not (p.log and v <= 0) else 0.0)
+            u.append(p.unit_of(v))
         return np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
 
 

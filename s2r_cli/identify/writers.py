@@ -9,7 +9,7 @@ import numpy as np
 import yaml
 
 from s2r_cli import __version__
-from s2r_cli.identify.held_out import Comparison, compare
+from s2r_cli.identify.held_out import Comparison
 from s2r_cli.storage.atomic import write_text_atomic
 from s2r_cli.storage.jsonable import dumps
 
@@ -23,22 +23,6 @@ def overlay(result: IdentifyResult) -> dict[str, Any]:
     """The fitted keys as a ``--config`` file: ``sim.physics`` only."""
     values = {k: float(f"{getattr(result.identified, k):.6g}") for k in result.space.keys}
     return {"sim": {"physics": values}}
-
-
-def comparisons(
-    result: IdentifyResult, seed: int, stable_only: bool = False
-) -> dict[str, Comparison | None]:
-    """Held-out comparisons; ``stable_only``: without the chaotic episodes."""
-    h = [
-        e
-        for e in result.held_out
-        if not (stable_only and e.episode.episode_id in result.chaotic_ids)
-    ]
-    return {
-        "final_m": compare([e.before.final_m for e in h], [e.after.final_m for e in h], seed),
-        "frechet_m": compare([e.before.frechet_m for e in h], [e.after.frechet_m for e in h], seed),
-        "total_m": compare([e.before.total_m for e in h], [e.after.total_m for e in h], seed),
-    }
 
 
 def _spread(result: IdentifyResult) -> dict[str, dict[str, float]]:
@@ -56,14 +40,14 @@ def _spread(result: IdentifyResult) -> dict[str, dict[str, float]]:
     return out
 
 
-def write_outputs(result: IdentifyResult, seed: int) -> None:
+def write_outputs(result: IdentifyResult) -> None:
     out = result.out
     text = yaml.safe_dump(overlay(result), sort_keys=False)
     write_text_atomic(
         out / "identified.yaml",
         "# sim.physics identified by s2r identify; use with --config this file\n" + text,
     )
-    comp = comparisons(result, seed)
+    comp = result.comparison.all
     doc = {
         "format": "s2r-identify",
         "format_version": 1,
@@ -77,8 +61,7 @@ def write_outputs(result: IdentifyResult, seed: int) -> None:
         },
         "held_out": {k: (None if c is None else c.__dict__) for k, c in comp.items()},
         "held_out_stable": {
-            k: (None if c is None else c.__dict__)
-            for k, c in comparisons(result, seed, True).items()
+            k: (None if c is None else c.__dict__) for k, c in result.comparison.stable.items()
         },
         "chaotic_above_m": result.chaotic_above_m,
         "placement_spread_m": {str(k): v for k, v in sorted(result.spread_m.items())},
@@ -106,9 +89,7 @@ def write_outputs(result: IdentifyResult, seed: int) -> None:
 
     plot_objective(result, figures / "objective.png")
     plot_cube_paths(result, figures / "cube_paths.png")
-    write_text_atomic(
-        out / "report.md", report_markdown(result, comp, comparisons(result, seed, True))
-    )
+    write_text_atomic(out / "report.md", report_markdown(result, comp, result.comparison.stable))
 
 
 def _cm(m: float) -> str:

@@ -13,7 +13,6 @@ from s2r_cli.cli.common import console, progress
 from s2r_cli.identify.engine import IdentifyRequest, IdentifyResult
 from s2r_cli.identify.engine import identify as run_identify
 from s2r_cli.identify.params import DEFAULT_KEYS, PARAMETERS, parse_space
-from s2r_cli.identify.writers import comparisons
 from s2r_cli.parallel import ParallelSpec
 
 
@@ -110,10 +109,10 @@ def identify(
             bar.update(jobs[stage], completed=done, total=total)
 
         result = run_identify(request, on_progress)
-    _print(result, seed)
+    _print(result)
 
 
-def _print(result: IdentifyResult, seed: int) -> None:
+def _print(result: IdentifyResult) -> None:
     table = Table(title="identified sim.physics", title_justify="left")
     for col in ("parameter", "start", "identified"):
         table.add_column(col, justify="left" if col == "parameter" else "right")
@@ -126,14 +125,14 @@ def _print(result: IdentifyResult, seed: int) -> None:
         console.print(
             f"chaotic (left out of the fit, reported apart): episodes {list(result.chaotic_ids)}"
         )
-    stable = comparisons(result, seed, stable_only=True)["final_m"]
+    stable = result.comparison.stable["final_m"]
     if stable is not None and result.chaotic_ids:
         console.print(
             f"held-out, stable episodes only: {stable.before_m * 100:.2f} cm -> "
             f"{stable.after_m * 100:.2f} cm (x{stable.ratio:.2f}, 95 % CI "
             f"{stable.ratio_ci[0]:.2f}-{stable.ratio_ci[1]:.2f}, {stable.n} episodes)"
         )
-    comp = comparisons(result, seed)["final_m"]
+    comp = result.comparison.all["final_m"]
     if comp is not None:
         console.print(
             f"held-out pushed-cube final error: {comp.before_m * 100:.2f} cm -> "

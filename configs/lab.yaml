@@ -7,6 +7,7 @@ seed: 0
 realtime_min_sim_wall: 0.5
 realtime_window_ms: 500
 max_missed_commands: 20
+realtime_retries: 2
 physics:
   cube_friction:
   - 0.5

@@ -1,8 +1,9 @@
 """The lab keeps real time or aborts like a real FR3 (slow: real lab replays).
 
 * every recorded lab episode stores its real-time figures;
-* a lab that cannot keep real time stops the motion, the episode is ``aborted`` with the reason
-  and redone by the next run, never labelled;
+* a lab that cannot keep real time stops the motion, the episode is redone at once
+  (``lab.realtime_retries``), then ``aborted`` with the reason and redone by the next run, never
+  labelled;
 * under load (one core kept busy by another process) every episode is either a success with an
   ordinary gap or aborted for real time: never a failure with a bogus path;
 * the operator's placement errors come from ``(lab.seed, episode_id)``: a resumed run places the
@@ -58,19 +59,20 @@ def test_a_lab_below_real_time_aborts_the_episode_and_the_rerun_redoes_it(
     out = tmp_path / "slow_lab"
     slow = LabServerOptions(realtime_factor=0.4)  # the loop runs at 0.4 of real time
     monkeypatch.setitem(LabBackend.__init__.__kwdefaults__, "server_options", slow)
-    result = replay(expert_set, out, "0", "--no-guide")
+    result = replay(expert_set, out, "0", "--no-guide", "--set", "lab.realtime_retries=1")
     assert result.exit_code == 0, result.output
-    assert (
-        "1 episode(s) aborted (0): run the same command with --resume to redo them" in result.output
-    )
+    output = " ".join(result.output.split())
+    assert "redoing it now (retry 1/1)" in output  # redone once at once, stopped again
+    assert "1 episode(s) aborted (0): run the same command with --resume to redo them" in output
     entry = Session.open(out).entries[0]
     assert entry.status == "aborted" and entry.bag is None
     assert "stopped: the lab lost real time" in entry.reason, entry.reason
     assert not (out / "bags" / "episode_000000").exists()  # no finished bag: never labelled
     monkeypatch.undo()
-    again = replay(expert_set, out, "0", "--no-guide", "--resume")
+    again = replay(expert_set, out, "0", "--no-guide", "--resume")  # with the default retries
     assert again.exit_code == 0, again.output
-    assert Session.open(out).entries[0].status in ("success", "failure")
+    entry = Session.open(out).entries[0]
+    assert entry.status in ("success", "failure"), (entry.reason, again.output)
 
 
 def test_under_load_every_episode_is_ordinary_or_aborted_for_real_time(expert_set, tmp_path):

@@ -229,6 +229,12 @@ class LabConfig(_Section):
     max_missed_commands: int = Field(
         20, ge=1, description="consecutive 1 ms cycles without a client command"
     )
+    realtime_retries: int = Field(
+        2,
+        ge=0,
+        description="an episode aborted for real time is redone at once this many times "
+        "(same scene, same operator draw) before it is left to --resume",
+    )
     physics: LabPhysicsConfig = LabPhysicsConfig()
 
 

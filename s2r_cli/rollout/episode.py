@@ -14,7 +14,10 @@ inference times) comes back as the value ``run`` returned.
 Interruptions, the same for both commands:
 
 * :class:`RealtimeViolation` (the lab lost real time and stopped the motion, like a real FR3's
-  reflex): the episode is ``aborted`` (no bag, redone by the next run) and the run goes on;
+  reflex): the episode is redone at once, from its scene set-up, up to ``lab.realtime_retries``
+  times (a lost cycle is the machine's fault, not the episode's: an operator would simply rerun
+  it); if every attempt is stopped it stays ``aborted`` (no bag, redone by the next run) and
+  the run goes on;
 * any other :class:`S2RError` (backend, safety, a lost policy server): ``aborted``, re-raised;
 * Ctrl-C: ``aborted`` with reason ``interrupted (Ctrl-C)``, re-raised.
 """
@@ -107,6 +110,23 @@ def record_episode(
 ) -> RecordedEpisode[R]:
     """Set the scene, record ``run`` into the episode's bag and put its entry into ``session``
     (see the module doc for what an interruption does)."""
+    retries, attempt = runner.config.lab.realtime_retries, 0
+    while True:
+        done = _record_once(runner, session, spec, run)
+        if done.run is not None:
+            return done
+        attempt += 1
+        what = f"{spec.noun} {spec.episode_id}: aborted ({done.entry.reason})"
+        if attempt > retries:
+            runner.say(f"{what}; the next run redoes it")
+            return done
+        runner.say(f"{what}; redoing it now (retry {attempt}/{retries})")
+
+
+def _record_once(
+    runner: EpisodeRunner, session: Session, spec: EpisodeSpec, run: RunFn[R]
+) -> RecordedEpisode[R]:
+    """One attempt: ``run`` is ``None`` when the lab stopped it for real time."""
     t_unix, t_wall = time.time(), time.perf_counter()
     driver, world = runner.backend.driver, runner.backend.world
     runner.begin_episode(spec.operator_seed)
@@ -141,9 +161,7 @@ def record_episode(
         _abort(runner, session, spec, INTERRUPTED, t_unix, t_wall)
         raise
     except RealtimeViolation as exc:
-        entry = _abort(runner, session, spec, str(exc), t_unix, t_wall)
-        runner.say(f"{spec.noun} {spec.episode_id}: aborted ({exc}); the next run redoes it")
-        return RecordedEpisode(entry, None)
+        return RecordedEpisode(_abort(runner, session, spec, str(exc), t_unix, t_wall), None)
     except S2RError as exc:
         _abort(runner, session, spec, str(exc), t_unix, t_wall)
         raise

@@ -28,6 +28,7 @@ import argparse
 import json
 import math
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -72,11 +73,11 @@ class Runner:
         for i, cmd in enumerate(commands):
             attempts = retries if i == len(commands) - 1 else 1
             for attempt in range(attempts):
-                print(f"[run ] {name}: {' '.join(cmd)}", flush=True)
+                print(f"[run ] {name}: {shlex.join(cmd)}", flush=True)
                 if self.dry:
                     break
                 with self.log.open("a") as log:
-                    log.write(f"\n=== {name} ({attempt + 1}/{attempts}): {' '.join(cmd)}\n")
+                    log.write(f"\n=== {name} ({attempt + 1}/{attempts}): {shlex.join(cmd)}\n")
                     log.flush()
                     rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT)
                 if rc == 0 and not _has_aborted(cmd):
@@ -87,7 +88,7 @@ class Runner:
         if not self.dry:
             self.marker(name).write_text(
                 json.dumps(
-                    {"commands": [" ".join(c) for c in commands], "wall_s": time.time() - t0},
+                    {"commands": [shlex.join(c) for c in commands], "wall_s": time.time() - t0},
                     indent=1,
                 )
             )
@@ -138,8 +139,8 @@ def act_args(args: argparse.Namespace, vision: bool) -> list[str]:
         f"--policy.dim_feedforward={dim * 4}",
         f"--policy.n_encoder_layers={args.layers}",
         "--policy.n_decoder_layers=1",
-        f"--policy.optimizer_lr={args.lr}",
-        f"--policy.optimizer_lr_backbone={args.lr}",
+        f"--policy.optimizer_lr={args.lr if vision else args.state_lr}",
+        f"--policy.optimizer_lr_backbone={args.lr if vision else args.state_lr}",
         f"--batch_size={args.vision_batch if vision else args.state_batch}",
         f"--steps={args.vision_steps if vision else args.state_steps}",
         f"--num_workers={args.num_workers}",
@@ -147,14 +148,17 @@ def act_args(args: argparse.Namespace, vision: bool) -> list[str]:
         "--wandb.enable=false",
         "--dataset.video_backend=pyav",
         f"--seed={args.seed}",
+        f"--policy.use_vae={str(args.use_vae).lower()}",
+        f"--policy.dropout={args.dropout}",
         # observation.state holds near-constant quaternion components (std ~1e-5 over the
-        # pushes): MEAN_STD turns a 1e-4 measurement difference into 5-10 sigma at inference.
+        # pushes): MEAN_STD turns a 1e-4 measurement difference into 5-10 sigma at inference;
+        # MIN_MAX maps the measured range to [-1, 1] (docs/results.md).
         "--policy.normalization_mapping="
         + json.dumps(
             {
                 "VISUAL": "MEAN_STD",
                 "STATE": args.state_norm,
-                "ENV": "IDENTITY",
+                "ENV": args.env_norm,
                 "ACTION": "MEAN_STD",
             }
         ),
@@ -208,22 +212,46 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path("runs/transfer"))
     p.add_argument("--rows", default=",".join(REQUIRED_ROWS), help=f"of {','.join(ROWS)}")
     p.add_argument("--experts-per-task", type=int, default=10, help="with images; replayed on lab")
-    p.add_argument("--state-experts-per-task", type=int, default=25, help="no images (state ACT)")
+    p.add_argument("--state-experts-per-task", type=int, default=150, help="no images (state ACT)")
     p.add_argument("--trials", type=int, default=5, help="evaluation trials per task (4 tasks)")
     p.add_argument("--noise", default="0.003,0.006,0.01", help="scripted noise levels (m)")
     p.add_argument("--image-size", default="96x96", help="camera HxW everywhere")
     p.add_argument("--device", default="cpu")
     p.add_argument("--offline", action="store_true", help="no ImageNet backbone weights")
-    p.add_argument("--state-steps", type=int, default=3000)
+    p.add_argument("--state-steps", type=int, default=10000)
     p.add_argument("--vision-steps", type=int, default=1000)
     p.add_argument("--state-dim", type=int, default=128)
     p.add_argument("--vision-dim", type=int, default=128)
     p.add_argument("--layers", type=int, default=2)
-    p.add_argument("--state-batch", type=int, default=32)
+    p.add_argument("--state-batch", type=int, default=64)
     p.add_argument("--vision-batch", type=int, default=8)
-    p.add_argument("--lr", type=float, default=1e-4)
+    p.add_argument("--lr", type=float, default=1e-4, help="learning rate of the vision ACTs")
+    p.add_argument("--state-lr", type=float, default=5e-4, help="learning rate of the state ACT")
     p.add_argument(
-        "--state-norm", default="IDENTITY", help="LeRobot normalisation of observation.state"
+        "--state-norm", default="MIN_MAX", help="LeRobot normalisation of observation.state"
+    )
+    p.add_argument(
+        "--env-norm",
+        default="MIN_MAX",
+        help="LeRobot normalisation of observation.environment_state (ACT's default: none)",
+    )
+    p.add_argument(
+        "--use-vae",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="ACT's CVAE (the experts are deterministic: off)",
+    )
+    p.add_argument("--dropout", type=float, default=0.1)
+    p.add_argument(
+        "--state-rollouts-per-task",
+        type=int,
+        default=25,
+        help="noisy closed-loop scripted rollouts (sim) added to the state policy's data",
+    )
+    p.add_argument(
+        "--rollout-noise",
+        default="0.002,0.004",
+        help="scripted:noise of those rollouts (m per action; comma list: one session each)",
     )
     p.add_argument("--num-workers", type=int, default=0, help="lerobot-train data workers")
     p.add_argument(
@@ -244,6 +272,9 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     args.rows = [r for r in args.rows.split(",") if r]
     args.noise = [float(n) for n in args.noise.split(",") if n]
+    args.rollout_noise = [
+        float(n) for n in args.rollout_noise.split(",") if n and args.state_rollouts_per_task
+    ]
     bad = [r for r in args.rows if r not in ROWS]
     if bad:
         p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")
@@ -279,12 +310,26 @@ def main(argv: list[str] | None = None) -> int:
     # 2-4. datasets and training, required rows first
     ds = out / "datasets"
     if "state_sim" in args.rows:
+        # DART-style data: the closed-loop scripted pusher with seeded action noise leaves the
+        # experts' state manifold and re-plans back; its successful rollouts teach recovery
+        rollouts = []
+        for j, noise in enumerate(args.rollout_noise):
+            seed = str(args.seed + 2000 + j)
+            session = out / "rollouts_state" / f"noise_{noise:g}"
+            run.stage(
+                f"rollouts_state_{noise:g}",
+                s2r("evaluate", "--policy", f"scripted:noise={noise:g},seed={seed}",
+                    "--backend", "sim", "--trials", str(args.state_rollouts_per_task),
+                    "--seed", seed, "--out", str(session), "--resume", *cam),
+            )  # fmt: skip
+            rollouts.append(session)
+        state_ds = ["--out", str(ds / "sim_state"), "--repo-id", "local/sim_state",
+                    "--env-state", "task,objects", "--no-images", "--resume"]  # fmt: skip
         run.stage(
             "export_sim_state",
-            s2r("export-lerobot", str(out / "experts_state"), "--out", str(ds / "sim_state"),
-                "--repo-id", "local/sim_state", "--env-state", "task,objects", "--no-images",
-                "--resume"),
-        )  # fmt: skip
+            s2r("export-lerobot", str(out / "experts_state"), *state_ds),
+            *(s2r("export-lerobot", str(r), *state_ds) for r in rollouts),
+        )
         train(run, args, "state_sim", "sim_state")
 
     # 5a. evaluation of what needs no lab data: the state policy and the reference family

@@ -1,0 +1,67 @@
+"""experiments/policy_transfer.py plans the documented run (its --dry-run prints every command).
+
+The full run trains policies for tens of minutes (docs/results.md); here its plan is checked:
+the stage order, the noisy-rollout data of the state policy, and that every s2r command it
+would run is accepted by s2r's own parser.
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+
+from typer.testing import CliRunner
+
+from s2r_cli.cli.app import app
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "policy_transfer.py"
+
+
+def dry_run(out: Path, *args: str) -> list[tuple[str, list[str]]]:
+    done = subprocess.run(
+        [sys.executable, str(SCRIPT), "--out", str(out), "--dry-run", *args],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    plan = []
+    for line in done.stdout.splitlines():
+        if line.startswith("[run ] "):
+            name, _, cmd = line.removeprefix("[run ] ").partition(": ")
+            plan.append((name, shlex.split(cmd)))
+    return plan
+
+
+def test_the_state_row_trains_on_experts_plus_noisy_rollouts(tmp_path):
+    plan = dry_run(tmp_path / "run", "--rows", "state_sim", "--worlds", "sim")
+    names = [n for n, _ in plan]
+    assert names.index("rollouts_state_0.002") < names.index("export_sim_state")
+    assert names.index("export_sim_state") < names.index("train_state_sim")
+    assert names.index("train_state_sim") < names.index("eval_act_state_sim_sim")
+    exports = [cmd for n, cmd in plan if n == "export_sim_state"]
+    sources = [cmd[cmd.index("export-lerobot") + 1] for cmd in exports]
+    assert [Path(s).name for s in sources] == ["experts_state", "noise_0.002", "noise_0.004"]
+    assert all("--resume" in cmd for cmd in exports[1:])  # appended to one dataset
+    train = next(cmd for n, cmd in plan if n == "train_state_sim")
+    mapping = next(a for a in train if a.startswith("--policy.normalization_mapping="))
+    assert json.loads(mapping.partition("=")[2])["ENV"] == "MIN_MAX"
+    assert "--policy.use_vae=false" in train and "--steps=10000" in train
+    assert not (tmp_path / "run" / "stages" / "train_state_sim.json").exists()  # nothing ran
+
+
+def test_every_s2r_command_of_the_plan_parses(tmp_path):
+    plan = dry_run(tmp_path / "run", "--rows", "state_sim,vision_lab,vision_cotrain")
+    runner = CliRunner()
+    seen = set()
+    for name, cmd in plan:
+        if "s2r_cli" not in cmd:
+            continue
+        argv = cmd[cmd.index("s2r_cli") + 1 :]
+        seen.add(argv[0])
+        # --help after the options: typer parses (and rejects unknown options) before it helps
+        result = runner.invoke(app, [*argv, "--help"])
+        assert result.exit_code == 0, (name, result.output)
+    assert seen == {"generate-experts", "evaluate", "replay", "export-lerobot"}

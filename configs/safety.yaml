@@ -12,3 +12,4 @@ max_step_per_action_m: 0.05
 max_rotation_per_action_rad: 0.35
 max_speed_m_s: 1.0
 joint_margin_rad: 0.02
+clip_policy_targets: false

@@ -58,6 +58,12 @@ class SafetyConfig(_Section):
     max_rotation_per_action_rad: float = Field(0.35, gt=0)
     max_speed_m_s: float = Field(1.0, gt=0)
     joint_margin_rad: float = Field(0.02, ge=0)
+    clip_policy_targets: bool = Field(
+        False,
+        description="evaluate: project a policy chunk's targets into the workspace box and "
+        "above the minimum table height instead of refusing the chunk (as SERL and DROID deploy "
+        "learned policies); steps, rotations, speed, joints and reach are still refused",
+    )
 
     @model_validator(mode="after")
     def _check(self) -> Self:

@@ -27,7 +27,8 @@ from numpy.typing import NDArray
 from s2r_cli.errors import PolicyConnectionError, PolicyError, PoseError, S2RError, SafetyError
 from s2r_cli.evaluate.trials import TrialSpec
 from s2r_cli.execution.executor import ActionPlan, Plan
-from s2r_cli.geometry.chunks import check_chunk, chunk2traj
+from s2r_cli.execution.safety import clip_to_workspace
+from s2r_cli.geometry.chunks import TargetChunk, check_chunk, chunk2traj
 from s2r_cli.policy.base import Policy
 from s2r_cli.policy.protocol import check_reply, make_observation
 from s2r_cli.recording.writer import EpisodeRecorder
@@ -53,7 +54,8 @@ class _TrialStop(Exception):
 @dataclass(frozen=True)
 class LoopOutcome:
     """What the loop of one trial did: its label (``status``, ``reason``), the seconds in motion,
-    why it stopped, the chunks executed and each policy round trip in ms."""
+    why it stopped, the chunks executed, each policy round trip in ms and how many targets
+    ``safety.clip_policy_targets`` moved into the envelope."""
 
     status: Literal["success", "failure"]
     reason: str
@@ -61,6 +63,7 @@ class LoopOutcome:
     stop: Stop
     chunks: int
     infer_ms: tuple[float, ...]
+    clipped_targets: int = 0
 
 
 class ClosedLoop:
@@ -97,9 +100,11 @@ class ClosedLoop:
         closed: bool,
         tape: EpisodeTape,
         infer_ms: list[float],
+        clipped: list[int],
     ) -> tuple[F64, Plan]:
         """Observe (recorded), ask the policy, validate, plan from the measured pose; nothing
-        moves."""
+        moves. With ``safety.clip_policy_targets`` the targets are first projected into the
+        workspace box and above the table (the count goes to ``clipped``)."""
         backend = self.runner.backend
         state = backend.driver.state()
         image = backend.camera.frame()
@@ -128,6 +133,11 @@ class ClosedLoop:
             raise _TrialStop("policy", str(exc)) from None
         try:
             targets = chunk2traj(state.T_base_tcp, chunk)
+            safety = self.runner.config.safety
+            if safety.clip_policy_targets:
+                inside, moved = clip_to_workspace(targets.T_base_tcp, safety)
+                targets = TargetChunk(inside, targets.gripper)
+                clipped.append(moved)
             plan = self.runner.executor.plan(
                 state.T_base_tcp,
                 state.q_rad,
@@ -158,17 +168,20 @@ class ClosedLoop:
         driver, world = self.runner.backend.driver, self.runner.backend.world
         knows_poses = world.object_poses() is not None
         infer_ms: list[float] = []
+        clipped: list[int] = []
         motion_s = 0.0
         executed = 0
         closed = False  # the scene set-up opened the gripper
 
         def outcome(status: Literal["success", "failure"], reason: str, stop: Stop) -> LoopOutcome:
-            return LoopOutcome(status, reason, motion_s, stop, executed, tuple(infer_ms))
+            return LoopOutcome(
+                status, reason, motion_s, stop, executed, tuple(infer_ms), sum(clipped)
+            )
 
         try:
             self._call("reset", lambda: self.policy.reset(spec.context))
             for t in range(spec.n_chunks):
-                chunk, plan = self._next_plan(spec, t, closed, tape, infer_ms)
+                chunk, plan = self._next_plan(spec, t, closed, tape, infer_ms, clipped)
                 first = plan.actions[0].index
 
                 def on_action(action: ActionPlan, chunk: F64 = chunk, first: int = first) -> None:

@@ -319,4 +319,5 @@ def _record(spec: TrialSpec, outcome: LoopOutcome) -> TrialRecord:
         stop=outcome.stop,
         chunks=outcome.chunks,
         infer_ms_median=statistics.median(outcome.infer_ms) if outcome.infer_ms else None,
+        clipped_targets=outcome.clipped_targets,
     )

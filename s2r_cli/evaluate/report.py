@@ -40,6 +40,7 @@ class TrialRecord(Record):
     stop: Stop
     chunks: int
     infer_ms_median: float | None
+    clipped_targets: int = 0
 
 
 class Rate(Record):

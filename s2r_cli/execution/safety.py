@@ -53,6 +53,25 @@ def check_poses_in_workspace(
         )
 
 
+def clip_to_workspace(
+    T_base_tcp: NDArray[np.float64], safety: SafetyConfig
+) -> tuple[NDArray[np.float64], int]:
+    """``(N, 7)`` poses with each position projected into the workspace box and above the
+    table by the minimum height (orientation kept), and how many poses moved.
+
+    The box is convex, so the straight path between two projected poses stays inside, and the
+    projection never lengthens a step: the clipped chunk passes the checks above whenever only
+    the box or the height was violated."""
+    poses = np.array(T_base_tcp, dtype=np.float64, copy=True)
+    lo = np.asarray(safety.workspace_min_m, dtype=np.float64).copy()
+    lo[2] = max(lo[2], safety.min_height_above_table_m)
+    hi = np.asarray(safety.workspace_max_m, dtype=np.float64)
+    clipped = np.clip(poses[:, :3], lo, hi)
+    moved = int(np.count_nonzero(np.any(clipped != poses[:, :3], axis=1)))
+    poses[:, :3] = clipped
+    return poses, moved
+
+
 def check_action_steps(
     T_base_start: NDArray[np.float64], targets: NDArray[np.float64], safety: SafetyConfig
 ) -> None:

@@ -96,7 +96,9 @@ def evaluate(
     with the pointer guide), go to the ready pose, then observe -> policy chunk -> execute it
     from the measured pose through the shared executor and safety envelope, for up to m chunks
     or until success. A NaN chunk, a policy error or a target outside the envelope stops the
-    trial before anything moves and records it as a failure with the reason. Writes one bag per
+    trial before anything moves and records it as a failure with the reason (--set
+    safety.clip_policy_targets=true projects targets into the workspace box and above the table
+    instead, as learned policies are often deployed; other bounds still refuse). Writes one bag per
     trial, session.json (kind evaluate) and evaluation.json (success rates, Wilson 95 % CI);
     rerunning with --resume continues the session (finished trials skipped, aborted redone).
 
@@ -181,9 +183,16 @@ def _summary_table(summary: EvaluationSummary) -> Table:
             f"{statistics.mean(motion):.1f} s" if motion else "-",
             f"{statistics.median(infer):.1f} ms" if infer else "-",
         )
+    clipped = [r.record.clipped_targets for r in summary.trials if r.record is not None]
     table.caption = (
         f"{len(summary.results)} trials run now, {len(summary.skipped)} skipped (already done)"
         + (f"; {len(summary.pending)} still pending" if summary.pending else "")
+        + (
+            f"; {sum(clipped)} targets clipped into the envelope in "
+            f"{sum(c > 0 for c in clipped)} trials (safety.clip_policy_targets)"
+            if any(clipped)
+            else ""
+        )
     )
     table.caption_justify = "left"
     return table

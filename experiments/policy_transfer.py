@@ -40,6 +40,7 @@ PY = sys.executable
 LEROBOT_TRAIN = str(Path(sys.executable).parent / "lerobot-train")
 ROWS = ("state_sim", "vision_sim", "vision_lab", "vision_cotrain")
 REQUIRED_ROWS = ("state_sim", "vision_lab")
+CLIP = "safety.clip_policy_targets=true"
 
 
 def s2r(*args: str) -> list[str]:
@@ -204,6 +205,8 @@ def policies(run: Runner, args: argparse.Namespace) -> dict[str, list[str]]:
         out[f"scripted_{noise:g}"] = ["--policy", f"scripted:noise={noise:g}"]
     for row in args.rows:
         out[f"act_{row}"] = ["--policy", f"lerobot:{checkpoint(run.out, row)}"]
+        if args.clip:  # the same checkpoint, deployed with its targets clipped into the envelope
+            out[f"act_{row}_clip"] = [*out[f"act_{row}"], "--set", CLIP]
     return out
 
 
@@ -242,6 +245,12 @@ def main(argv: list[str] | None = None) -> int:
         help="ACT's CVAE (the experts are deterministic: off)",
     )
     p.add_argument("--dropout", type=float, default=0.1)
+    p.add_argument(
+        "--clip",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help=f"also evaluate every trained policy with --set {CLIP}",
+    )
     p.add_argument(
         "--state-rollouts-per-task",
         type=int,
@@ -346,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
                 retries=3,
             )  # fmt: skip
 
-    early = [k for k in pols if k == "act_state_sim"] + [
+    early = [k for k in pols if k.startswith("act_state_sim")] + [
         k for k in pols if not k.startswith("act_")
     ]
     for name in early:
@@ -428,7 +437,7 @@ def write_table(out: Path, order: list[str], worlds: list[str]) -> None:
             overall = json.loads(f.read_text())["overall"]
             k, n = int(overall["successes"]), int(overall["trials"])
             row[world] = {"successes": k, "trials": n, "ci95": wilson(k, n)}
-        marker = out / "stages" / f"train_{name.removeprefix('act_')}.json"
+        marker = out / "stages" / f"train_{name.removeprefix('act_').removesuffix('_clip')}.json"
         if marker.is_file():
             row["train_wall_s"] = json.loads(marker.read_text())["wall_s"]
         rows.append(row)

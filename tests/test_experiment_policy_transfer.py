@@ -49,6 +49,8 @@ def test_the_state_row_trains_on_experts_plus_noisy_rollouts(tmp_path):
     mapping = next(a for a in train if a.startswith("--policy.normalization_mapping="))
     assert json.loads(mapping.partition("=")[2])["ENV"] == "MIN_MAX"
     assert "--policy.use_vae=false" in train and "--steps=10000" in train
+    clipped = next(cmd for n, cmd in plan if n == "eval_act_state_sim_clip_sim")
+    assert "safety.clip_policy_targets=true" in clipped  # the same checkpoint, clipped targets
     assert not (tmp_path / "run" / "stages" / "train_state_sim.json").exists()  # nothing ran
 
 

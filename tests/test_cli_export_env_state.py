@@ -85,8 +85,39 @@ def test_the_layout_is_fixed_and_documented() -> None:
     assert spec.size(2) == 18 and spec_for_size(14, 2) == EnvStateSpec(False, True)
     assert spec_for_size(4, 2) == EnvStateSpec(True, False) and spec_for_size(5, 2) is None
     assert parse_env_state(None) is None
-    with pytest.raises(InputError, match="expected task, objects or task,objects"):
+    with pytest.raises(InputError, match="expected one of task, objects, task,objects"):
         parse_env_state("task,task")
+    with pytest.raises(InputError, match="objects and positions exclude each other"):
+        parse_env_state("objects,positions")
+
+
+def test_positions_are_the_object_positions_only() -> None:
+    spec = parse_env_state("task,positions")
+    assert spec == EnvStateSpec(True, False, True) and str(spec) == "task,positions"
+    assert spec.size(2) == 10 and spec_for_size(10, 2) == spec
+    assert spec_for_size(6, 2) == EnvStateSpec(False, False, True)
+    assert spec.names(("red", "blue"))[4:] == [
+        "red.x",
+        "red.y",
+        "red.z",
+        "blue.x",
+        "blue.y",
+        "blue.z",
+    ]
+    poses = np.arange(2 * 2 * 7, dtype=float).reshape(2, 2, 7)  # (T, objects, pose)
+    rows = spec.rows("push_left_blue", poses)
+    np.testing.assert_array_equal(rows[:, :4], [[0, 1, 0, 0]] * 2)
+    np.testing.assert_array_equal(rows[:, 4:], poses[..., :3].reshape(2, 6))
+    vec = spec.vector("push_left_blue", ("red", "blue"), {"red": poses[1, 0], "blue": poses[1, 1]})
+    np.testing.assert_array_equal(vec, rows[1])
+    # every size s2r writes names one layout: what lerobot:DIR reads a checkpoint's layout from
+    sizes = [
+        s.size(2)
+        for s in map(
+            parse_env_state, ("task", "objects", "task,objects", "positions", "task,positions")
+        )
+    ]
+    assert len(set(sizes)) == 5
 
 
 def test_state_quaternion_is_continuous_around_the_tcp_pointing_down() -> None:
@@ -113,7 +144,10 @@ def test_bad_env_state_is_one_line(sources: tuple[Path, Path], tmp_path: Path) -
     experts, _ = sources
     res = run("export-lerobot", str(experts), "--out", str(tmp_path / "d"), "--repo-id",
               "local/d", "--env-state", "colour")  # fmt: skip
-    assert "error: --env-state 'colour': expected task, objects or task,objects" in error_line(res)
+    assert (
+        "error: --env-state 'colour': expected one of task, objects, task,objects, positions, "
+        "task,positions" in error_line(res)
+    )
 
 
 @pytest.mark.slow

@@ -124,5 +124,6 @@ def test_checkpoint_of_another_environment_state_size_is_refused(
     assert res.exit_code == 1
     assert (
         f"lerobot:{bad}: observation.environment_state has shape [25]; s2r fills task (4), "
-        "objects (14), task,objects (18) values for the objects ['red', 'blue']"
+        "objects (14), task,objects (18), positions (6), task,positions (10) values for the "
+        "objects ['red', 'blue']"
     ) in " ".join(res.output.split())

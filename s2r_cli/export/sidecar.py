@@ -36,7 +36,7 @@ class ExportSidecar(IndexFile):
     cameras: dict[str, tuple[int, int]]  # name -> (H, W)
     source: dict[str, Any] = Field(default_factory=dict)
     config: dict[str, Any] = Field(default_factory=dict)
-    #: ``--env-state`` (``task``, ``objects``, ``task,objects``) or ``None``, and its feature
+    #: ``--env-state`` (``task``, ``objects``, ``positions``, ``task,objects``, ``task,positions``) or ``None``, and its feature
     #: names (``task.<name>``, ``<object>.<field>``).
     env_state: str | None = None
     env_state_names: tuple[str, ...] = ()

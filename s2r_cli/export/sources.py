@@ -130,13 +130,13 @@ def _env_state(
     the action starts, ``None`` where the source recorded none."""
     if spec is None:
         return None, ()
-    if spec.objects and (object_poses is None or not object_names):
+    if spec.needs_poses and (object_poses is None or not object_names):
         raise ExportError(
             f"{where}: --env-state {spec} needs recorded object poses ({tp.OBJECTS}), and this "
             "source has none (a real cell does not know them); use --env-state task"
         )
     try:
-        rows = spec.rows(task, object_poses if spec.objects else None)
+        rows = spec.rows(task, object_poses if spec.needs_poses else None)
     except S2RError as exc:
         raise ExportError(f"{where}: {exc}") from None
     return np.tile(rows, (n // len(rows), 1)), tuple(spec.names(object_names))

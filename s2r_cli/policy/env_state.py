@@ -8,7 +8,14 @@ cannot know which cube to push. ``s2r export-lerobot --env-state`` writes this v
   ``push_left_blue``, ``push_right_red``, ``push_right_blue``), 4 values;
 * ``objects``: each object's pose ``x y z qx qy qz qw`` (base frame, m) in ``object_names``
   order (the order of ``scene.cubes``), 7 values per object. Privileged: only worlds that know
-  the poses (sim, lab) have it.
+  the poses (sim, lab) have it;
+* ``positions``: instead of ``objects``, each object's position ``x y z`` only, 3 values per
+  object. A pusher needs no cube orientation, and a policy that reads it is lost where the
+  cubes turn more than in its training world (the lab's cubes turn up to 4x the yaw range of
+  PyBullet's: docs/results.md).
+
+Sizes with two objects: task 4, positions 6, task,positions 10, objects 14, task,objects 18;
+each size names one layout, which is how ``lerobot:DIR`` reads a checkpoint.
 
 ``observation.state`` (same module: the one convention the export and ``lerobot:DIR`` share):
 the measured TCP pose and gripper width, its quaternion in the hemisphere of
@@ -35,7 +42,7 @@ ENV_STATE_KEY = "observation.environment_state"
 #: The reference of observation.state's quaternion sign, ``(qx, qy, qz, qw)``: the TCP pointing
 #: down (the ready pose's orientation up to a rotation about the vertical).
 STATE_Q_REF = np.array([1.0, 0.0, 0.0, 0.0])
-PARTS = ("task", "objects")
+PARTS = ("task", "objects", "positions")
 POSE_FIELDS = ("x", "y", "z", "qx", "qy", "qz", "qw")
 
 
@@ -47,22 +54,33 @@ def _task_names() -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class EnvStateSpec:
-    """Which parts the vector holds (``task`` first, then ``objects``)."""
+    """Which parts the vector holds (``task`` first, then ``objects`` or ``positions``)."""
 
     task: bool
     objects: bool
+    positions: bool = False
 
     def __str__(self) -> str:
-        return ",".join(p for p, on in zip(PARTS, (self.task, self.objects), strict=True) if on)
+        on = (self.task, self.objects, self.positions)
+        return ",".join(p for p, flag in zip(PARTS, on, strict=True) if flag)
+
+    @property
+    def needs_poses(self) -> bool:
+        """Whether the vector holds object poses (the world must know them)."""
+        return self.objects or self.positions
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The values per object: the pose, its position or none."""
+        return POSE_FIELDS if self.objects else POSE_FIELDS[:3] if self.positions else ()
 
     def size(self, n_objects: int) -> int:
-        return (len(_task_names()) if self.task else 0) + (7 * n_objects if self.objects else 0)
+        return (len(_task_names()) if self.task else 0) + len(self.fields) * n_objects
 
     def names(self, object_names: Sequence[str]) -> list[str]:
         """The feature's ``names``: ``task.<name>`` then ``<object>.<field>``."""
         out = [f"task.{t}" for t in _task_names()] if self.task else []
-        if self.objects:
-            out += [f"{o}.{f}" for o in object_names for f in POSE_FIELDS]
+        out += [f"{o}.{f}" for o in object_names for f in self.fields]
         return out
 
     def rows(self, task: str, object_poses: F64 | None) -> F64:
@@ -72,10 +90,11 @@ class EnvStateSpec:
         parts: list[F64] = []
         if self.task:
             parts.append(np.tile(task_one_hot(task), (n, 1)))
-        if self.objects:
+        if self.needs_poses:
             if object_poses is None:
                 raise InputError(f"environment state {self}: no object poses")
-            parts.append(np.asarray(object_poses, dtype=np.float64).reshape(n, -1))
+            poses = np.asarray(object_poses, dtype=np.float64)[..., : len(self.fields)]
+            parts.append(poses.reshape(n, -1))
         return np.concatenate(parts, axis=1)
 
     def vector(
@@ -83,7 +102,7 @@ class EnvStateSpec:
     ) -> F64:
         """One vector from the task and the poses by object name (inference)."""
         stacked = None
-        if self.objects:
+        if self.needs_poses:
             if poses is None or any(n not in poses for n in object_names):
                 have = sorted(poses or {})
                 raise InputError(
@@ -104,16 +123,18 @@ def state_rows(T_base_tcp: F64, gripper_width_m: F64) -> F64:
 
 
 def parse_env_state(text: str | None) -> EnvStateSpec | None:
-    """``task``, ``objects`` or ``task,objects`` (``None`` or empty: no environment state)."""
+    """``task``, ``objects``, ``positions`` or ``task,`` one of them (``None`` or empty: no
+    environment state)."""
     if text is None or not text.strip():
         return None
     wanted = [p.strip() for p in text.split(",") if p.strip()]
     bad = [p for p in wanted if p not in PARTS]
-    if bad or len(set(wanted)) != len(wanted):
+    if bad or len(set(wanted)) != len(wanted) or {"objects", "positions"} <= set(wanted):
         raise InputError(
-            f"--env-state {text!r}: expected task, objects or task,objects (parts {choices(PARTS)})"
+            f"--env-state {text!r}: expected one of {', '.join(str(s) for s in _SPECS)} "
+            f"(parts {choices(PARTS)}; objects and positions exclude each other)"
         )
-    return EnvStateSpec(task="task" in wanted, objects="objects" in wanted)
+    return EnvStateSpec("task" in wanted, "objects" in wanted, "positions" in wanted)
 
 
 def task_one_hot(task: str) -> F64:
@@ -127,13 +148,22 @@ def task_one_hot(task: str) -> F64:
 
 def spec_for_size(size: int, n_objects: int) -> EnvStateSpec | None:
     """The layout of a vector of ``size`` values in a world of ``n_objects`` (None: none fits)."""
-    for spec in (EnvStateSpec(True, False), EnvStateSpec(False, True), EnvStateSpec(True, True)):
+    for spec in _SPECS:
         if spec.size(n_objects) == size:
             return spec
     return None
 
 
 def layouts(n_objects: int) -> str:
-    """``task (4), objects (14), task,objects (18)``: the sizes s2r fills, for messages."""
-    specs = (EnvStateSpec(True, False), EnvStateSpec(False, True), EnvStateSpec(True, True))
-    return ", ".join(f"{s} ({s.size(n_objects)})" for s in specs)
+    """``task (4), objects (14), ...``: the sizes s2r fills, for messages."""
+    return ", ".join(f"{s} ({s.size(n_objects)})" for s in _SPECS)
+
+
+#: Every layout, in the order messages list them.
+_SPECS = (
+    EnvStateSpec(True, False),
+    EnvStateSpec(False, True),
+    EnvStateSpec(True, True),
+    EnvStateSpec(False, False, True),
+    EnvStateSpec(True, False, True),
+)

@@ -291,7 +291,7 @@ class LeRobotPolicy:
         if task is None:  # a client that never resets: the prompt names the task
             task = EpisodeContext.from_prompt(str(obs.get(protocol.PROMPT_KEY, ""))).task
         poses = protocol.object_poses_of(obs)
-        if self._env.objects and not poses:
+        if self._env.needs_poses and not poses:
             raise PolicyError(
                 f"lerobot:{self.folder}: {ENV_STATE_KEY} ({self._env}) needs the object poses "
                 f"(observation/object_poses/<name>); only the sim and lab backends know them"

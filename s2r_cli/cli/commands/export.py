@@ -62,7 +62,8 @@ def export_lerobot(
         typer.Option(
             "--env-state",
             help="Write observation.environment_state: task (one-hot over the four tasks), "
-            "objects (each object's pose, sim/lab only) or task,objects.",
+            "objects (each object's pose, sim/lab only), positions (each object's x y z "
+            "only), or task with one of them: task,objects, task,positions.",
         ),
     ] = None,
     images: Annotated[

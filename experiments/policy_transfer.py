@@ -6,7 +6,7 @@ Stages, each a subprocess of s2r's own CLI or of ``lerobot-train`` (no training 
    ``experts_state``   generate-experts without images, more episodes for the state policy
    ``experts_eval``    generate-experts on another seed: the held-out scenes of ``--policy expert``
 2. ``replay_lab``      replay the training experts on the lab (the real dataset)
-3. ``export_*``        export-lerobot: sim state (``--env-state task,positions --no-images``), lab
+3. ``export_*``        export-lerobot: sim state (``--env-state task,objects --no-images``), lab
                        vision (``--env-state task``), sim vision, co-train (sim, then --resume
                        with the lab session)
 4. ``train_*``         lerobot-train, ACT, sizes from the knobs
@@ -247,8 +247,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dropout", type=float, default=0.1)
     p.add_argument(
         "--state-env",
-        default="task,positions",
-        help="--env-state of the state policy (task,positions or task,objects)",
+        default="task,objects",
+        help="--env-state of the state policy (task,objects or task,positions)",
     )
     p.add_argument(
         "--clip",

@@ -254,7 +254,7 @@ def test_scripted_policy_succeeds_on_sim_recorded_like_a_replay(
     assert report["format_version"] == 2 and report["requested_ids"] == [0]
     assert report["trials"] == [
         {"episode_id": 0, "trial": 0, "stop": "success", "chunks": r.chunks,
-         "infer_ms_median": r.infer_ms_median}
+         "infer_ms_median": r.infer_ms_median, "clipped_targets": 0}
     ]  # fmt: skip
     assert "backend" not in report and "experts" not in report
 

@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--state-env",
         default="task,objects",
-        help="--env-state of the state policy (task,objects or task,positions)",
+        help="--env-state of the state policy (task,objects, task,positions, either with ,time)",
     )
     p.add_argument(
         "--clip",

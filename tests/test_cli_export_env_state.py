@@ -83,7 +83,7 @@ def test_the_layout_is_fixed_and_documented() -> None:
         "task.push_right_blue", "red.x",
     ]  # fmt: skip
     assert spec.size(2) == 18 and spec_for_size(14, 2) == EnvStateSpec(False, True)
-    assert spec_for_size(4, 2) == EnvStateSpec(True, False) and spec_for_size(5, 2) is None
+    assert spec_for_size(4, 2) == EnvStateSpec(True, False) and spec_for_size(2, 2) is None
     assert parse_env_state(None) is None
     with pytest.raises(InputError, match="expected one of task, objects, task,objects"):
         parse_env_state("task,task")
@@ -105,19 +105,36 @@ def test_positions_are_the_object_positions_only() -> None:
         "blue.z",
     ]
     poses = np.arange(2 * 2 * 7, dtype=float).reshape(2, 2, 7)  # (T, objects, pose)
-    rows = spec.rows("push_left_blue", poses)
+    rows = spec.rows("push_left_blue", poses, 2)
     np.testing.assert_array_equal(rows[:, :4], [[0, 1, 0, 0]] * 2)
     np.testing.assert_array_equal(rows[:, 4:], poses[..., :3].reshape(2, 6))
     vec = spec.vector("push_left_blue", ("red", "blue"), {"red": poses[1, 0], "blue": poses[1, 1]})
     np.testing.assert_array_equal(vec, rows[1])
     # every size s2r writes names one layout: what lerobot:DIR reads a checkpoint's layout from
-    sizes = [
-        s.size(2)
-        for s in map(
-            parse_env_state, ("task", "objects", "task,objects", "positions", "task,positions")
-        )
-    ]
-    assert len(set(sizes)) == 5
+    names = ("task", "objects", "task,objects", "positions", "task,positions")
+    with_time = (*names, *(f"{n},time" for n in names), "time")
+    sizes = [s.size(2) for s in map(parse_env_state, with_time)]
+    assert len(set(sizes)) == 11
+    assert all(spec_for_size(s.size(2), 2) == s for s in map(parse_env_state, with_time))
+
+
+def test_time_is_the_action_index_last() -> None:
+    spec = parse_env_state("task,objects,time")
+    assert spec == EnvStateSpec(True, True, False, True) and str(spec) == "task,objects,time"
+    assert spec.size(2) == 19 and spec.names(("red", "blue"))[-1] == "time.action_index"
+    poses = np.zeros((3, 2, 7))
+    rows = spec.rows("push_right_red", poses, 3)
+    np.testing.assert_array_equal(rows[:, -1], [0, 1, 2])  # frame i is the start of action i
+    np.testing.assert_array_equal(rows[:, :4], [[0, 0, 1, 0]] * 3)
+    only = parse_env_state("time")
+    np.testing.assert_array_equal(only.rows("push_left_red", None, 4), [[0], [1], [2], [3]])
+    vec = spec.vector(
+        "push_right_red", ("red", "blue"), {"red": poses[0, 0], "blue": poses[0, 1]}, 16
+    )
+    assert vec.shape == (19,) and vec[-1] == 16.0
+    # with one object positions,time (3 + 1) and task (4) have one size: it names neither
+    assert parse_env_state("positions,time").size(1) == parse_env_state("task").size(1)
+    assert spec_for_size(4, 1) is None
 
 
 def test_state_quaternion_is_continuous_around_the_tcp_pointing_down() -> None:

@@ -1,4 +1,4 @@
-"""The environment-state path end to end: ``s2r export-lerobot --env-state task,objects
+"""The environment-state path end to end: ``s2r export-lerobot --env-state task,objects,time
 --no-images`` -> ``lerobot-train`` itself (a tiny ACT, a few CPU steps, offline) -> the
 checkpoint as ``lerobot:DIR`` -> ``s2r evaluate`` one trial on sim; and a checkpoint whose
 environment state fits no layout is refused in one line."""
@@ -20,6 +20,7 @@ from s2r_cli.cli.app import app
 from s2r_cli.errors import PolicyError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext
+from s2r_cli.policy.env_state import ENV_STATE_KEY
 from s2r_cli.policy.spec import make_policy
 
 pytest.importorskip("lerobot", reason="needs the lerobot extra")
@@ -40,7 +41,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert made.exit_code == 0, made.output
     exported = run(
         "export-lerobot", str(experts), "--out", str(ds), "--repo-id", "local/e2e",
-        "--env-state", "task,objects", "--no-images",
+        "--env-state", "task,objects,time", "--no-images",
     )  # fmt: skip
     assert exported.exit_code == 0, exported.output
     train = shutil.which("lerobot-train", path=str(Path(sys.executable).parent))
@@ -62,7 +63,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     config = json.loads((folder / "config.json").read_text())
     assert config["input_features"]["observation.environment_state"] == {
         "type": "ENV",
-        "shape": [18],
+        "shape": [19],
     }
     assert not any(k.startswith("observation.images") for k in config["input_features"])
     return folder
@@ -82,13 +83,19 @@ def _obs(**poses: np.ndarray) -> dict[str, object]:
 @pytest.mark.slow
 def test_trained_checkpoint_fills_the_environment_state(checkpoint: Path) -> None:
     policy = make_policy(f"lerobot:{checkpoint}")
-    assert policy.metadata["env_state"] == "task,objects"
+    assert policy.metadata["env_state"] == "task,objects,time"
     cube = np.array([0.5, 0.0, 0.025, 0, 0, 0, 1.0])
     other = np.array([0.5, 0.2, 0.025, 0, 0, 0, 1.0])
     policy.reset(EpisodeContext("push_left_red", "push the red cube to the left"))
+    frame = policy._frame(_obs(red=cube, blue=other))  # what the network is given
+    vec = frame[ENV_STATE_KEY]
+    np.testing.assert_array_equal(vec[:4], [1, 0, 0, 0])
+    np.testing.assert_allclose(vec[4:18], np.concatenate([cube, other]))
+    assert vec[18] == 0.0  # time: no action executed yet
     a = policy.infer(_obs(red=cube, blue=other))["actions"]
     assert a.shape == (8, 8)
-    with pytest.raises(PolicyError, match=r"environment_state \(task,objects\) needs the object"):
+    assert policy._frame(_obs(red=cube, blue=other))[ENV_STATE_KEY][18] == 8.0  # k = 8 later
+    with pytest.raises(PolicyError, match=r"environment_state \(task,objects,time\) needs the obj"):
         policy.infer(_obs())
     with pytest.raises(PolicyError, match=r"needs the poses of \['red', 'blue'\].*\['red'\]"):
         policy.infer(_obs(red=cube))
@@ -106,7 +113,9 @@ def test_trained_checkpoint_is_evaluated_on_sim(checkpoint: Path, tmp_path: Path
     )  # fmt: skip
     assert res.exit_code == 0, res.output
     doc = json.loads((out / "evaluation.json").read_text())
-    assert doc["overall"]["trials"] == 1 and doc["policy_metadata"]["env_state"] == "task,objects"
+    assert (
+        doc["overall"]["trials"] == 1 and doc["policy_metadata"]["env_state"] == "task,objects,time"
+    )
     assert doc["trials"][0]["chunks"] >= 1  # chunks of the trained policy were executed
 
 
@@ -124,6 +133,6 @@ def test_checkpoint_of_another_environment_state_size_is_refused(
     assert res.exit_code == 1
     assert (
         f"lerobot:{bad}: observation.environment_state has shape [25]; s2r fills task (4), "
-        "objects (14), task,objects (18), positions (6), task,positions (10) values for the "
-        "objects ['red', 'blue']"
+        "objects (14), task,objects (18), positions (6), task,positions (10), task,time (5)"
     ) in " ".join(res.output.split())
+    assert "time (1) values for the objects ['red', 'blue']" in " ".join(res.output.split())

@@ -214,10 +214,10 @@ def test_folder_that_is_not_a_policy_is_refused(tmp_path: Path) -> None:
             r"state input 'observation.state' of shape \[14\]",
         ),
         (
-            {"observation.environment_state": {"type": "ENV", "shape": [5]}},
-            r"observation.environment_state has shape \[5\]; s2r fills task \(4\), objects \(14\), "
-            r"task,objects \(18\), positions \(6\), task,positions \(10\) values for the objects "
-            r"\['red', 'blue'\]",
+            {"observation.environment_state": {"type": "ENV", "shape": [3]}},
+            r"observation.environment_state has shape \[3\]; s2r fills task \(4\), objects \(14\), "
+            r"task,objects \(18\), positions \(6\), task,positions \(10\), task,time \(5\), "
+            r".*, time \(1\) values for the objects \['red', 'blue'\]",
         ),
         (
             {"observation.other_env": {"type": "ENV", "shape": [4]}},

@@ -36,8 +36,9 @@ class ExportSidecar(IndexFile):
     cameras: dict[str, tuple[int, int]]  # name -> (H, W)
     source: dict[str, Any] = Field(default_factory=dict)
     config: dict[str, Any] = Field(default_factory=dict)
-    #: ``--env-state`` (``task``, ``objects``, ``positions``, ``task,objects``, ``task,positions``) or ``None``, and its feature
-    #: names (``task.<name>``, ``<object>.<field>``).
+    #: ``--env-state`` (``task``, ``objects``, ``positions``, ``task,objects``, ``task,positions``,
+    #: each optionally ``,time``) or ``None``, and its feature names (``task.<name>``,
+    #: ``<object>.<field>``, ``time.action_index``).
     env_state: str | None = None
     env_state_names: tuple[str, ...] = ()
     #: Every source appended to the dataset, in order (``source`` is the first).

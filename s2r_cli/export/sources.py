@@ -136,10 +136,10 @@ def _env_state(
             "source has none (a real cell does not know them); use --env-state task"
         )
     try:
-        rows = spec.rows(task, object_poses if spec.needs_poses else None)
+        rows = spec.rows(task, object_poses if spec.needs_poses else None, n)
     except S2RError as exc:
         raise ExportError(f"{where}: {exc}") from None
-    return np.tile(rows, (n // len(rows), 1)), tuple(spec.names(object_names))
+    return rows, tuple(spec.names(object_names))
 
 
 # -------------------------------------------------------------------------------------- session

@@ -18,8 +18,10 @@ from ``observation/state`` (its quaternion in the export's hemisphere: ``state_r
 features ``s2r export-lerobot`` writes). Images of another size than the policy's are resized
 (bilinear). ``observation.environment_state`` (ENV) is filled as ``s2r export-lerobot
 --env-state`` writes it (:mod:`s2r_cli.policy.env_state`): its size tells the layout (task 4,
-objects 7 per object of ``scene.cubes``, or both), the task comes from the episode context (or
-the prompt), the object poses from ``observation/object_poses/<name>`` (sim, lab).
+objects 7 per object of ``scene.cubes``, ..., ``time`` 1), the task comes from the episode
+context (or the prompt), the object poses from ``observation/object_poses/<name>`` (sim, lab),
+the time from the requests since the last reset (each one followed by ``actions_per_request``
+actions: ``expert.k_actions``, what ``s2r evaluate`` executes per chunk).
 
 torch and lerobot are imported only when a folder is loaded: a robot-side install without the
 ``lerobot`` extra can still use every other policy.
@@ -185,11 +187,14 @@ class LeRobotPolicy:
         config: dict[str, Any],
         device: str | None = None,
         object_names: tuple[str, ...] = DEFAULT_OBJECT_NAMES,
+        actions_per_request: int | None = None,
     ) -> None:
         self.folder = folder
+        self._actions_per_request = actions_per_request
         self._object_names = object_names
         self._env = env_state_spec(folder, config, object_names)
         self._task: str | None = None
+        self._actions_done = 0  # since the last reset: the ``time`` of the environment state
         try:
             import torch
             from lerobot.configs.policies import PreTrainedConfig
@@ -252,6 +257,7 @@ class LeRobotPolicy:
     def reset(self, context: EpisodeContext | None = None) -> None:
         self._policy.reset()  # clears observation history (Diffusion) and action queues
         self._task = None if context is None else context.task
+        self._actions_done = 0
 
     def close(self) -> None:
         pass
@@ -297,7 +303,7 @@ class LeRobotPolicy:
                 f"(observation/object_poses/<name>); only the sim and lab backends know them"
             )
         try:
-            vec = self._env.vector(task, self._object_names, poses)
+            vec = self._env.vector(task, self._object_names, poses, self._actions_done)
         except S2RError as exc:
             raise PolicyError(f"lerobot:{self.folder}: {exc}") from None
         return vec.astype(np.float32)
@@ -348,6 +354,7 @@ class LeRobotPolicy:
         if raw.ndim == 3:
             raw = raw[0]
         actions = postprocess_actions(raw, f"lerobot:{self.folder}")
+        self._actions_done += min(self._actions_per_request or len(actions), len(actions))
         return {"actions": actions}
 
 
@@ -363,9 +370,18 @@ def load_lerobot_policy(
     folder: str | Path,
     device: str | None = None,
     object_names: tuple[str, ...] = DEFAULT_OBJECT_NAMES,
+    actions_per_request: int | None = None,
 ) -> LeRobotPolicy:
     """Load ``folder`` (checked first by :func:`read_policy_config`, without torch).
-    ``object_names``: the world's objects, in the order of the environment state."""
+    ``object_names``: the world's objects, in the order of the environment state;
+    ``actions_per_request``: how many of each returned chunk the caller executes (the
+    environment state's ``time`` counts them; ``None``: the whole chunk)."""
     path = Path(folder).expanduser()
     config = read_policy_config(path, object_names)
-    return LeRobotPolicy(path, config, device=device, object_names=object_names)
+    return LeRobotPolicy(
+        path,
+        config,
+        device=device,
+        object_names=object_names,
+        actions_per_request=actions_per_request,
+    )

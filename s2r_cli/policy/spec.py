@@ -131,7 +131,12 @@ def _build_lerobot(spec: PolicySpec, res: PolicyResources) -> Policy:
 
     config = res.config if res.config is not None else Config()
     names = tuple(c.name for c in config.scene.cubes)
-    return load_lerobot_policy(spec.arg, device=res.device, object_names=names)
+    return load_lerobot_policy(
+        spec.arg,
+        device=res.device,
+        object_names=names,
+        actions_per_request=config.expert.k_actions,
+    )
 
 
 def _build_ws(spec: PolicySpec, res: PolicyResources) -> Policy:

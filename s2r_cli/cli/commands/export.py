@@ -63,7 +63,9 @@ def export_lerobot(
             "--env-state",
             help="Write observation.environment_state: task (one-hot over the four tasks), "
             "objects (each object's pose, sim/lab only), positions (each object's x y z "
-            "only), or task with one of them: task,objects, task,positions.",
+            "only), or task with one of them: task,objects, task,positions; any of these "
+            "with ,time appends the action index since the episode start "
+            "(e.g. task,objects,time).",
         ),
     ] = None,
     images: Annotated[

@@ -6,8 +6,8 @@ Stages, each a subprocess of s2r's own CLI or of ``lerobot-train`` (no training 
    ``experts_state``   generate-experts without images, more episodes for the state policy
    ``experts_eval``    generate-experts on another seed: the held-out scenes of ``--policy expert``
 2. ``replay_lab``      replay the training experts on the lab (the real dataset)
-3. ``export_*``        export-lerobot: sim state (``--env-state task,objects --no-images``), lab
-                       vision (``--env-state task``), sim vision, co-train (sim, then --resume
+3. ``export_*``        export-lerobot: sim state (``--env-state task,objects,time --no-images``), lab
+                       vision (``--env-state task,time``), sim vision, co-train (sim, then --resume
                        with the lab session)
 4. ``train_*``         lerobot-train, ACT, sizes from the knobs
 5. ``eval_*``          s2r evaluate on sim and lab, ``--trials`` per task (4 tasks), held-out seed
@@ -247,8 +247,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--dropout", type=float, default=0.1)
     p.add_argument(
         "--state-env",
-        default="task,objects",
-        help="--env-state of the state policy (task,objects, task,positions, either with ,time)",
+        default="task,objects,time",
+        help="--env-state of the state policy (task,objects or task,positions, either with "
+        ",time: the action index, which the time-indexed expert schedule needs)",
+    )
+    p.add_argument(
+        "--vision-env",
+        default="task,time",
+        help="--env-state of the vision policies (no object poses: task, task,time)",
     )
     p.add_argument(
         "--clip",
@@ -375,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
                 *cam),
             retries=3,
         )  # fmt: skip
-    vision = ["--env-state", "task", "--image-size", args.image_size, "--resume"]
+    vision = ["--env-state", args.vision_env, "--image-size", args.image_size, "--resume"]
     if "vision_lab" in args.rows:
         run.stage(
             "export_lab_vision",

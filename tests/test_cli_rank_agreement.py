@@ -155,3 +155,28 @@ def test_rank_agreement_refuses_mismatched_pairs(tmp_path: Path) -> None:
         res = runner.invoke(app, ["rank-agreement", *args, "--out", out])
         assert res.exit_code == 1, res.output
         assert message in " ".join(res.output.split()), res.output
+
+
+def test_policies_at_one_point_share_one_label(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from matplotlib.axes import Axes
+
+    from s2r_cli.gap.ranking_report import scatter
+
+    pols = [
+        PolicyOutcomes("expert", (1,) * 4, (1,) * 4),
+        PolicyOutcomes("act", (1,) * 4, (1,) * 4),
+        PolicyOutcomes("noisy", (1, 0, 0, 0), (0,) * 4),
+    ]
+    labels: list[str] = []
+    original = Axes.annotate
+
+    def spy(self, text, *args, **kwargs):  # type: ignore[no-untyped-def]
+        labels.append(text)
+        return original(self, text, *args, **kwargs)
+
+    monkeypatch.setattr(Axes, "annotate", spy)
+    path = scatter(ranking_agreement(pols, n_boot=50, seed=0), tmp_path / "r.png")
+    assert path.stat().st_size > 0
+    assert labels == ["expert\nact", "noisy"]  # the two at (100 %, 100 %): one label

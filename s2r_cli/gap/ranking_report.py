@@ -136,23 +136,35 @@ def to_json(result: RankingAgreement, pairs: Sequence[SessionPair]) -> dict[str,
 
 
 def scatter(result: RankingAgreement, path: Path) -> Path:
-    """Sim vs lab success rate per policy, the diagonal, r and MMRV in the title."""
+    """Sim vs lab success rate per policy, the diagonal, r and MMRV in the title. Policies at
+    the same point share one marker and one label (their names, one per line)."""
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(5.0, 5.0))
     ax = fig.subplots()
     ax.plot([0, 100], [0, 100], color="#999999", linewidth=1, linestyle="--")
+    points: dict[tuple[float, float], list[str]] = {}
     for p in result.policies:
-        x, y = 100 * p.sim_rate, 100 * p.real_rate
+        points.setdefault((100 * p.sim_rate, 100 * p.real_rate), []).append(p.name)
+    for (x, y), names in points.items():
         ax.scatter([x], [y], s=40)
-        ax.annotate(p.name, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+        right = x > 60.0  # labels of points on the right go to their left, inside the axes
+        ax.annotate(
+            "\n".join(names),
+            (x, y),
+            textcoords="offset points",
+            xytext=(-6, -4) if right else (6, 4),
+            ha="right" if right else "left",
+            va="top" if right else "bottom",
+            fontsize=8,
+        )
     ax.set_xlim(-5, 105)
     ax.set_ylim(-5, 105)
     ax.set_xlabel("sim success (%)")
     ax.set_ylabel("lab success (%)")
     r, m = result.pearson, result.mmrv
     ax.set_title(
-        f"Pearson r {r.value:.2f} [{r.lo:.2f}, {r.hi:.2f}]  MMRV {m.value:.3f} "
+        f"Pearson r {r.value:.3f} [{r.lo:.3f}, {r.hi:.3f}]  MMRV {m.value:.3f} "
         f"[{m.lo:.3f}, {m.hi:.3f}]",
         fontsize=9,
     )

@@ -14,8 +14,8 @@ cannot know which cube to push. ``s2r export-lerobot --env-state`` writes this v
   cubes turn more than in its training world (the lab's cubes turn up to 4x the yaw range of
   PyBullet's: docs/results.md);
 * ``time``: last, one value, the index of the action that starts at this frame (0, 1, 2, ...
-  from the episode's start; at inference, the actions ``lerobot:DIR`` has returned since the
-  episode's reset). The scripted expert's schedule is indexed by time (actions 20-25 of 64:
+  from the episode's start; at inference, the actions executed since the episode's reset,
+  which ``lerobot:DIR`` counts as ``expert.k_actions`` per chunk it returned). The scripted expert's schedule is indexed by time (actions 20-25 of 64:
   descend), and a policy that cannot tell how far into the episode it is averages the
   schedule's late and early descents into one that goes too deep (docs/results.md). Train with
   ``observation.environment_state`` MIN_MAX- or MEAN_STD-normalised: the raw index runs to 64.

@@ -9,9 +9,11 @@ one line (``tests/test_fr3_connect.py``).
 from __future__ import annotations
 
 import contextlib
+import os
 import socket
 import struct
 import time
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from s2r_cli.errors import BackendError
@@ -117,6 +119,28 @@ def probe_libfranka(host: str, port: int, timeout_s: float, what: str = "robot")
                     break
 
 
+@contextlib.contextmanager
+def calling_thread_scheduling_kept() -> Iterator[None]:
+    """Restore the calling thread's scheduling policy and priority on the way out.
+
+    libfranka's ``Robot`` constructor raises the thread that builds it to ``SCHED_FIFO`` at
+    priority 99 and leaves it there (measured: ``(0, 0)`` before ``franky.Robot``, ``(1, 99)``
+    after). franky runs every motion's 1 kHz loop in a thread of its own, which libfranka
+    raises again, so the caller's thread does not need it, and keeping it is harmful: the
+    s2r main thread (planning, recording, Python) would compete with the control loop at its
+    own priority, and every process started from it afterwards inherits ``SCHED_FIFO`` 99. In the
+    test suite that made a ``while True: pass`` load process a real-time hog that starved the
+    lab's renderer (pinned by llvmpipe to the same core) for over 60 s: "lab renderer did not
+    start within 60 s" (docs/ARCHITECTURE.md, "Helper processes and the scheduler")."""
+    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    try:
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
+                os.sched_setscheduler(0, policy, param)
+
+
 def open_robot(
     franky: Any, config: FrankyDriverConfig, errors: tuple[type[BaseException], ...]
 ) -> tuple[Any, Any]:
@@ -127,7 +151,8 @@ def open_robot(
     probe_libfranka(host, ROBOT_PORT, config.connect_timeout_s)
     rt = franky.RealtimeConfig.Enforce if config.enforce_realtime else franky.RealtimeConfig.Ignore
     try:
-        robot = franky.Robot(host, realtime_config=rt)
+        with calling_thread_scheduling_kept():
+            robot = franky.Robot(host, realtime_config=rt)
     except errors as exc:
         raise BackendError(f"robot at {host}:{ROBOT_PORT}: {type(exc).__name__}: {exc}") from None
     probe_libfranka(host, GRIPPER_PORT, config.connect_timeout_s, what="gripper")

@@ -12,6 +12,8 @@ Lifetime rules:
 
 * the child runs in its own session (``start_new_session``), so the terminal's Ctrl-C reaches
   only the parent, which stops the robot and closes recordings first, then the children;
+* the child runs on the ordinary scheduler (:func:`ordinary_scheduling`), whatever its parent's
+  thread was raised to;
 * the child watches its parent (:class:`ParentWatch`): when the parent dies, even by SIGKILL,
   the child is re-parented and exits within a fraction of a second. ``prctl(PR_SET_PDEATHSIG)``
   is not used: it fires when the parent *thread* that started the child exits, which would kill
@@ -67,8 +69,22 @@ def spawn_child(
     return proc, Connection(parent_sock.detach())
 
 
+def ordinary_scheduling() -> None:
+    """Put this process on the ordinary time-sharing scheduler (``SCHED_OTHER``, nice kept).
+
+    A helper inherits its parent's policy: started from a thread that libfranka had raised to
+    ``SCHED_FIFO`` 99, a helper ran as a real-time task that never yields its core (see
+    ``franky.connect.calling_thread_scheduling_kept``, which now keeps the parent's thread
+    ordinary; this is the helper's own guarantee). Lowering one's own policy is always
+    permitted."""
+    with contextlib.suppress(OSError):
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def child_main(run: Callable[[Connection, ParentWatch], Any]) -> None:
     """Entry point of a helper (``if __name__ == "__main__": child_main(run)``)."""
+    ordinary_scheduling()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     fd, parent_pid = int(sys.argv[1]), int(sys.argv[2])
     conn = Connection(fd)

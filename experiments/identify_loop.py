@@ -34,8 +34,14 @@ import numpy as np
 PY = sys.executable
 
 
+#: experiments run the lab on its own clock: repeatable and as fast as the CPU allows
+#: (docs/ARCHITECTURE.md, "The lab's clocks"); the sim backend ignores it
+LAB_CLOCK = ("--set", "lab.clock=lockstep")
+
+
 def s2r(*args: str) -> list[str]:
-    return [PY, "-m", "s2r_cli", *args]
+    clock = LAB_CLOCK if args and args[0] in ("replay", "evaluate", "calibrate") else ()
+    return [PY, "-m", "s2r_cli", *args, *clock]
 
 
 def stage(out: Path, name: str, cmd: list[str]) -> None:

@@ -43,8 +43,14 @@ REQUIRED_ROWS = ("state_sim", "vision_lab")
 CLIP = "safety.clip_policy_targets=true"
 
 
+#: experiments run the lab on its own clock: repeatable and as fast as the CPU allows
+#: (docs/ARCHITECTURE.md, "The lab's clocks"); the sim backend ignores it
+LAB_CLOCK = ("--set", "lab.clock=lockstep")
+
+
 def s2r(*args: str) -> list[str]:
-    return [PY, "-m", "s2r_cli", *args]
+    clock = LAB_CLOCK if args and args[0] in ("replay", "evaluate", "calibrate") else ()
+    return [PY, "-m", "s2r_cli", *args, *clock]
 
 
 class Runner:

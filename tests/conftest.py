@@ -50,6 +50,29 @@ def pytest_make_collect_report(
     return report
 
 
+# --- the lab's clock ---------------------------------------------------------------------------
+# Every test that is not about real time runs the lab on its own clock (lab.clock=lockstep):
+# repeatable, and untouched by whatever else loads the machine. The tests of real time itself
+# (reflexes, aborts, retries, the tick under load) are marked ``wall_clock`` and keep the
+# default, as a real cell does. A test's own ``--set lab.clock=...`` still wins (it comes later).
+
+LOCKSTEP = "lab.clock=lockstep"
+
+
+@pytest.fixture(autouse=True)
+def _lab_on_its_own_clock(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    if request.node.get_closest_marker("wall_clock"):
+        return
+    import s2r_cli.cli.common as common
+
+    real = common.load_config
+
+    def load_config(config_file: Path | None = None, overrides=(), *args, **kwargs) -> Config:
+        return real(config_file, (LOCKSTEP, *overrides), *args, **kwargs)
+
+    monkeypatch.setattr(common, "load_config", load_config)
+
+
 @pytest.fixture(scope="session")
 def expert_set(tmp_path_factory) -> Path:
     """One expert per task (ids 0..3), no images."""

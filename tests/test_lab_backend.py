@@ -18,6 +18,7 @@ from collections.abc import Iterator
 
 import numpy as np
 import pytest
+from lab_clock import lockstep
 
 from s2r_cli.backends.base import RobotState
 from s2r_cli.backends.franky.config import FrankyDriverConfig
@@ -80,9 +81,11 @@ def _unused_loopback() -> str:
 
 
 def _settle(driver: FrankyDriver, n: int = 2000) -> RobotState:
-    """Read states until the arm is still (bounded number of reads, ~1 ms each)."""
+    """Read states until the arm is still (bounded number of reads, 1 ms apart on the driver's
+    clock: a lockstep lab advances only when asked)."""
     s = driver.state()
     for _ in range(n):
+        driver.clock.wait_s(0.001)
         s = driver.state()
         if float(np.abs(s.dq_rad_s).max()) < 1e-3:
             break
@@ -90,7 +93,8 @@ def _settle(driver: FrankyDriver, n: int = 2000) -> RobotState:
 
 
 def lab_config() -> Config:
-    cfg = Config()
+    """The lab on its own clock (none of these tests is about real time)."""
+    cfg = lockstep(Config())
     return cfg.model_copy(
         update={"camera": cfg.camera.model_copy(update={"width": CAM_W, "height": CAM_H})}
     )

@@ -8,6 +8,10 @@
   ordinary gap or aborted for real time: never a failure with a bogus path;
 * the operator's placement errors come from ``(lab.seed, episode_id)``: a resumed run places the
   cubes as an uninterrupted one.
+
+These are tests of the wall clock (``lab.clock=wall``, marked ``wall_clock``) but for the
+placements, which run on the lab's own clock; the lockstep clock under load is
+``tests/test_lab_lockstep.py``.
 """
 
 from __future__ import annotations
@@ -34,10 +38,8 @@ def replay(experts: Path, out: Path, episodes: str, *extra: str):
     return runner.invoke(app, [*args, "--episodes", episodes, *extra], catch_exceptions=False)
 
 
-def test_placements_depend_on_the_episode_not_on_what_ran_before(expert_set, tmp_path, monkeypatch):
-    # placements are the subject here, not real time: keep every episode however loaded the CPU
-    keep = LabServerOptions(abort_on_violation=False)
-    monkeypatch.setitem(LabBackend.__init__.__kwdefaults__, "server_options", keep)
+def test_placements_depend_on_the_episode_not_on_what_ran_before(expert_set, tmp_path):
+    # placements are the subject here, not real time: the lab runs on its own clock
     whole, resumed = tmp_path / "whole", tmp_path / "resumed"
     assert replay(expert_set, whole, "0,1", "--no-guide").exit_code == 0
     # a run that did episode 1 alone (as a resumed run does after 0 finished elsewhere)
@@ -50,9 +52,10 @@ def test_placements_depend_on_the_episode_not_on_what_ran_before(expert_set, tmp
     for entry in (*a.values(), *b.values()):  # every recorded lab episode keeps its figures
         rt = entry.realtime
         assert rt is not None and rt["motion_ticks"] > 1000 and rt["ticks"] > rt["motion_ticks"]
-        assert 0.0 < rt["min_window_sim_wall"] <= 1.5 and rt["sim_wall"] > 0.0
+        assert rt["clock"] == "lockstep" and rt["sim_wall"] > 0.0 and rt["violation"] is None
 
 
+@pytest.mark.wall_clock
 def test_a_lab_below_real_time_aborts_the_episode_and_the_rerun_redoes_it(
     expert_set, tmp_path, monkeypatch
 ):
@@ -75,6 +78,7 @@ def test_a_lab_below_real_time_aborts_the_episode_and_the_rerun_redoes_it(
     assert entry.status in ("success", "failure"), (entry.reason, again.output)
 
 
+@pytest.mark.wall_clock
 def test_under_load_every_episode_is_ordinary_or_aborted_for_real_time(expert_set, tmp_path):
     out = tmp_path / "loaded"
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])

@@ -102,7 +102,11 @@ def test_packet_layout_matches_franky_sim():
     assert len(FrankaRobotState().pack_state()) + 8 == PACKET_BYTES
 
 
-def test_fast_tick_reproduces_franky_sim_tick():
+@pytest.mark.parametrize("clock", ["wall", "lockstep"])
+def test_fast_tick_reproduces_franky_sim_tick(clock: str):
+    """franky-sim's own tick against LabTick, packet field by packet field. On ``lockstep``
+    LabTick is held between its ticks as the lockstep loop holds it (TCP served without a
+    step, the held state re-sent and sent under fresh ids): nothing of that may move it."""
     sim_a, srv_a, robot_a = _build("127.0.0.201")
     sim_b, srv_b, robot_b = _build("127.0.0.202")
     try:
@@ -128,6 +132,11 @@ def test_fast_tick_reproduces_franky_sim_tick():
             return rs_a._get_state_bytes()
 
         def tick_b() -> bytes:
+            if clock == "lockstep":
+                for _ in range(3):
+                    tick.serve_tcp_held(set())
+                    tick.send_held_state()
+                    tick.resend_last()
             tick.step(set())
             return tick.state_packet()
 

@@ -16,6 +16,8 @@ from s2r_cli.rollout.replay import replay_session
 from s2r_cli.rollout.runner import EpisodeRunner
 from s2r_cli.storage.session import Session
 
+pytestmark = pytest.mark.wall_clock  # retries exist for the wall clock only
+
 STOP = "the lab lost real time: sim/wall 0.41 over 500 ms (bound 0.5)"
 
 

@@ -68,7 +68,9 @@ class RealtimeFigures:
     ``missed_commands``: motion ticks without a new client command, ``max_missed_run`` the
     longest run of them; ``violation``: the first violation of the bound, or ``None``;
     ``stale_commands``: client commands the lab dropped because they answered a state from
-    before the current motion (see ``LabTick.accept_command``).
+    before the current motion (see ``LabTick.accept_command``); ``clock``: the lab's clock,
+    ``wall`` or ``lockstep`` (``lab.clock``; in lockstep ``sim_wall`` is the speed-up over real
+    time and only ``violation`` and the missed commands bear on the episode).
     """
 
     ticks: int
@@ -83,6 +85,7 @@ class RealtimeFigures:
     max_missed_run: int
     violation: str | None
     stale_commands: int = 0
+    clock: str = "wall"
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -98,10 +101,15 @@ class RealtimeMeter:
     Call :meth:`tick` once per tick with the wall time the tick started, whether a robot motion
     is running and whether the client sent a new command. It returns the violation
     (one line) the first time the bound is broken inside a motion, else ``None``.
+
+    ``lockstep``: the loop runs on its own simulated clock (``lab.clock=lockstep``), where a
+    slow tick or a stall changes no outcome: the figures are still kept (``sim_wall`` is then
+    the speed-up over real time), but only the client's missed commands can break the bound.
     """
 
-    def __init__(self, bound: RealtimeBound = RealtimeBound()) -> None:
+    def __init__(self, bound: RealtimeBound = RealtimeBound(), lockstep: bool = False) -> None:
         self.bound = bound
+        self.lockstep = lockstep
         self._ring = [0.0] * bound.window_ticks
         self._late_ring = [0] * bound.window_ticks
         self.reset(0.0)
@@ -149,12 +157,16 @@ class RealtimeMeter:
             self._run = 0
         if not in_motion or self.violation is not None:
             return None
+        if self.lockstep:
+            window_ratio, late_in_window = float("inf"), 0
+        else:
+            late_in_window = self._late_in_window
         if window_ratio < b.min_sim_wall:
             self.violation = (
                 f"the lab lost real time: sim/wall {window_ratio:.2f} over "
                 f"{b.window_ticks} ms (bound {b.min_sim_wall:g})"
             )
-        elif self._late_in_window > b.max_late_ticks:
+        elif late_in_window > b.max_late_ticks:
             self.violation = (
                 f"the lab lost real time: {self._late_in_window} stalls of >= "
                 f"{b.late_tick_s * 1e3:g} ms within {b.window_ticks} ms (bound {b.max_late_ticks})"
@@ -188,6 +200,7 @@ class RealtimeMeter:
             max_missed_run=self._max_run,
             violation=self.violation,
             stale_commands=stale_commands,
+            clock="lockstep" if self.lockstep else "wall",
         )
 
 

@@ -227,6 +227,12 @@ class LabConfig(_Section):
     placement_error_max_m: float = Field(0.034, ge=0, description="paper's bound")
     pointing_height_m: float = Field(0.08, gt=0)
     seed: int = 0
+    clock: Literal["wall", "lockstep"] = Field(
+        "wall",
+        description="wall: the lab runs in real time, as a real cell; lockstep: it steps one 1 ms "
+        "tick per libfranka exchange on its own simulated clock (repeatable, load-proof, faster "
+        "than real time when the CPU has room)",
+    )
     # the real-time bound of the lab's 1 kHz loop (s2r_cli.backends.realtime.RealtimeBound)
     realtime_min_sim_wall: float = Field(
         0.5, gt=0, le=1, description="sim/wall over a window below this aborts a motion"

@@ -172,7 +172,9 @@ def read_bag(session: Session, entry: EpisodeEntry) -> BagEpisode:
 def realtime_problem(entry: EpisodeEntry, min_sim_wall: float) -> str | None:
     """Why an episode's real-time figures (lab) put it outside the bound, or ``None``: its loop
     ran below ``min_sim_wall`` over a window, or broke the bound during a motion (an episode
-    recorded with the lab's abort switched off, or by an s2r without the abort)."""
+    recorded with the lab's abort switched off, or by an s2r without the abort). A lockstep
+    episode (``lab.clock=lockstep``) ran on the lab's own clock: its sim/wall ratio changes
+    nothing in it and is not held against it."""
     if entry.realtime is None:
         return None
     try:
@@ -181,7 +183,7 @@ def realtime_problem(entry: EpisodeEntry, min_sim_wall: float) -> str | None:
         return "its real-time figures in session.json are incomplete"
     if rt.violation:
         return f"recorded although {rt.violation}"
-    if rt.min_window_sim_wall < min_sim_wall:
+    if rt.clock == "wall" and rt.min_window_sim_wall < min_sim_wall:
         return (
             f"the lab ran below real time (sim/wall {rt.min_window_sim_wall:.2f} over a window, "
             f"bound {min_sim_wall:g})"

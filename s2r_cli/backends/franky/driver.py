@@ -17,7 +17,9 @@ address, ``fr3`` at the robot's IP. Decisions:
   are expressed in the end-effector frame, a trap for deltas given in the base frame.
 * **Sampling.** Motions run asynchronously; the calling thread samples ``robot.state`` at
   ``state_rate_hz`` into the listener until the motion ends. Stamps come from :meth:`now_s`, one
-  host clock (monotonic, anchored to the Unix epoch at connect) for every sample and message.
+  clock for every sample and message (:mod:`~s2r_cli.backends.clock`): on a real FR3 a host
+  clock (monotonic, anchored to the Unix epoch at connect); on the lab with
+  ``lab.clock=lockstep`` the lab's simulated clock, which also paces the samples.
 * **Gripper width** is read after each gripper action and sampled during it; it is cached
   during arm motions (each read blocks for a gripper packet; the executor only actuates the
   gripper in pauses).
@@ -32,12 +34,12 @@ from __future__ import annotations
 import contextlib
 import math
 import threading
-import time
 from collections.abc import Callable
 
 import numpy as np
 
 from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
+from s2r_cli.backends.clock import Clock, WallClock
 from s2r_cli.backends.franky.config import FrankyDriverConfig, FrankyLimits
 from s2r_cli.backends.franky.connect import open_robot
 from s2r_cli.backends.franky.waypoint_timing import (
@@ -67,7 +69,9 @@ class FrankyDriver:
 
     abort_reason: Callable[[], str | None] | None = None
 
-    def __init__(self, config: FrankyDriverConfig, name: str = "fr3") -> None:
+    def __init__(
+        self, config: FrankyDriverConfig, name: str = "fr3", clock: Clock | None = None
+    ) -> None:
         if not 0.0 < config.dynamics_factor <= 1.0:
             raise BackendError(f"dynamics_factor must be in (0, 1], got {config.dynamics_factor}")
         if not config.state_rate_hz >= 100.0:
@@ -75,8 +79,8 @@ class FrankyDriver:
         self.config = config
         self.name = name
         self.host = config.host
-        self._mono0 = time.monotonic()
-        self._epoch0 = time.time()
+        #: stamps and pacing of every sample (the wall's, or a lockstep lab's own)
+        self.clock: Clock = WallClock() if clock is None else clock
         self._lock = threading.RLock()  # one motion / gripper action at a time
         self._read_lock = threading.Lock()
         self._stop_requested = threading.Event()
@@ -129,8 +133,8 @@ class FrankyDriver:
     # -- clock and state ------------------------------------------------------------------------
 
     def now_s(self) -> float:
-        """Seconds since the Unix epoch on a monotonic host clock (anchored at connect)."""
-        return self._epoch0 + (time.monotonic() - self._mono0)
+        """Seconds since the Unix epoch on the driver's clock (:attr:`clock`)."""
+        return self.clock.now_s()
 
     @property
     def EE_T_tcp(self) -> F64:
@@ -270,21 +274,20 @@ class FrankyDriver:
             self._stop_requested.clear()
             fire_upto(0)
             try:
+                # The first sample before the motion starts: once franky's control thread is
+                # starting, a read from this thread (libfranka's readOnce) would race it for
+                # the same states (libfranka is not thread-safe there).
+                state, q_d = self._read()
                 self._robot.move(motion, asynchronous=True)
-                period = 1.0 / self.config.state_rate_hz
-                next_t = time.monotonic()
+                pacer = self.clock.pacer(1.0 / self.config.state_rate_hz, "motion")
                 while True:
-                    state, q_d = self._read()
                     if listener is not None:
                         listener.on_state(state)
                     if on_waypoint is not None:
                         fire_upto(segment_of(q_d))
-                    next_t += period
-                    now = time.monotonic()
-                    if next_t < now - period:  # fell behind (slow listener): do not burst
-                        next_t = now
-                    if self._robot.join_motion(timeout=max(0.0, next_t - now)):
+                    if pacer.wait(lambda timeout: bool(self._robot.join_motion(timeout=timeout))):
                         break
+                    state, q_d = self._read()
                 if listener is not None:
                     listener.on_state(self._sample())
                 fire_upto(n_waypoints - 1)
@@ -307,17 +310,12 @@ class FrankyDriver:
                 raise MotionAborted(f"robot at {self.host}: {what} stopped on request")
 
     def _follow(self, wait: Callable[[float], bool], listener: StateListener | None) -> None:
-        """Sample into ``listener`` at the configured rate until ``wait(timeout)`` is True."""
-        period = 1.0 / self.config.state_rate_hz
-        next_t = time.monotonic()
+        """Sample the gripper action into ``listener`` until ``wait(timeout)`` is True."""
+        pacer = self.clock.pacer(1.0 / self.config.state_rate_hz, "gripper")
         while True:
             if listener is not None:
                 listener.on_state(self._sample())
-            next_t += period
-            now = time.monotonic()
-            if next_t < now - period:
-                next_t = now
-            if wait(max(0.0, next_t - now)):
+            if pacer.wait(wait):
                 break
         if listener is not None:
             listener.on_state(self._sample())

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from s2r_cli.backends.base import F64
+from s2r_cli.backends.clock import Clock, LockstepClock, WallClock
 from s2r_cli.backends.franky.config import FrankyDriverConfig
 from s2r_cli.backends.franky.driver import FrankyDriver
 from s2r_cli.backends.lab.render import LabCamera, LabRenderer, LabRenderOptions
@@ -211,6 +212,8 @@ class LabBackend:
                 )
             if server_options.realtime is None:  # not set by the caller: the config's
                 server_options = dataclasses.replace(server_options, realtime=realtime_bound(cfg))
+            if server_options.clock != cfg.lab.clock:
+                server_options = dataclasses.replace(server_options, clock=cfg.lab.clock)
             self._server = LabServer(
                 cfg.scene,
                 cfg.camera,
@@ -222,10 +225,15 @@ class LabBackend:
             )
             self.server_start_s = self._server.start_s
             self._renderer.init(self._server.xml)
+            #: the lab's clock: the wall's, or the server's own simulated one (lab.clock)
+            self.clock: Clock = (
+                LockstepClock(self._server) if server_options.clock == "lockstep" else WallClock()
+            )
             # --- the robot path: identical to fr3 ---
             self._driver = FrankyDriver(
                 FrankyDriverConfig.from_config(cfg, self._server.host, **(driver_overrides or {})),
                 name="lab",
+                clock=self.clock,
             )
         except BaseException:
             self.close()

@@ -45,6 +45,12 @@ class CommandGate:
             if motion_id:
                 self._motion_first_state = self.rs._FrankaServer__message_id
 
+    def is_stale(self, data: bytes) -> bool:
+        """Whether a command (its first 8 bytes suffice) answers a state from before the
+        current motion (see :meth:`accept`)."""
+        (message_id,) = MESSAGE_ID.unpack_from(data)
+        return bool(self._motion_id) and message_id < self._motion_first_state
+
     def accept(self, data: bytes) -> bool:
         """Hand one UDP command to franky-sim's handler, unless it is stale.
 

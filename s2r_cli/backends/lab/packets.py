@@ -156,6 +156,15 @@ class Packets:
         pkt[_TAIL + 2 + 82] = robot_mode
         struct.pack_into("<f", pkt, _TAIL + 2 + 82 + 1, 1.0)
 
+    def resend(self) -> None:
+        """The last robot state packet again, unchanged (same message id)."""
+        rs = self.rs
+        udp = rs._FrankaServer__udp_socket
+        if udp is not None:
+            udp.sendto(
+                self._pkt, (rs._FrankaServer__client_address, rs._FrankaServer__client_udp_port)
+            )
+
     def send(self, tick: int) -> None:
         """The robot state to its client; the gripper state too on every n-th ``tick``."""
         rs, gs = self.rs, self.gs

@@ -10,7 +10,9 @@ own child is on the other end) for what belongs to the *lab*, not to the robot p
 * ``time`` / ``qpos``: simulation time and the joint state a renderer needs;
 * ``stats``: sim time vs wall time of the loop since start;
 * ``rt_reset`` / ``rt``: start an episode's real-time account / read it
-  (:class:`~s2r_cli.backends.realtime.RealtimeFigures`).
+  (:class:`~s2r_cli.backends.realtime.RealtimeFigures`);
+* ``advance`` / ``clock`` (``lab.clock=lockstep`` only): grant the held simulation time up to a
+  tick, or read where it is held (:mod:`~s2r_cli.backends.lab.lockstep`).
 
 This module is the parent's side (:class:`LabServer`); the process runs
 :mod:`~s2r_cli.backends.lab.server_loop` (the tick, 1 ms deadlines, the real-time bound: when the
@@ -39,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from s2r_cli.backends.clock import EXPECT_TIMEOUT_S, Activity, HeldStatus
 from s2r_cli.backends.lab.child_process import spawn_child, stop_child
 from s2r_cli.backends.lab.scene import LabSceneExtras
 from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
@@ -57,7 +60,10 @@ class LabServerOptions:
     """How the server process runs.
 
     ``hosts``: loopback addresses to try in order (ports are libfranka's fixed 1337/1338, so a
-    free *address* is chosen). ``realtime_factor``: 1.0 = real time. ``max_lag_s``: the loop
+    free *address* is chosen). ``clock``: ``wall`` (1 ms ticks at the wall rate, as a real FR3)
+    or ``lockstep`` (held until the client grants simulated time, one tick per libfranka
+    exchange: ``lab.lockstep``); ``lockstep_command_timeout_s``: wall seconds a lockstep tick
+    waits for the client's command before the motion is stopped (a dead client). ``realtime_factor``: 1.0 = real time. ``max_lag_s``: the loop
     catches up on late ticks (absolute deadlines) up to this lag, then resynchronises, so a
     stall does not make the robot sprint afterwards. ``start_timeout_s``: for the child to come up.
     ``gripper_state_every_n_ticks``: franky-sim streams the gripper state at 1 kHz like the arm's;
@@ -80,6 +86,8 @@ class LabServerOptions:
     """
 
     hosts: tuple[str, ...] = ()
+    clock: str = "wall"
+    lockstep_command_timeout_s: float = 2.0
     realtime_factor: float = 1.0
     max_lag_s: float = 0.02
     start_timeout_s: float = 60.0
@@ -149,6 +157,7 @@ class LabServer:
         self.object_names: tuple[str, ...] = tuple(c.name for c in scene_cfg.cubes)
         self._lock = threading.Lock()
         self.host: str = "(starting)"
+        self._held_ticks = 0
         t_start = time.perf_counter()
         self._proc, self._conn = spawn_child(LOOP_MODULE)
         self._finalizer = weakref.finalize(self, _shutdown, self._proc, self._conn, self._lock)
@@ -195,16 +204,17 @@ class LabServer:
 
     # -- requests ------------------------------------------------------------------------------
 
-    def _request(self, *msg: Any) -> Any:
+    def _request(self, *msg: Any, timeout_s: float | None = None) -> Any:
+        timeout_s = self.options.request_timeout_s if timeout_s is None else timeout_s
         with self._lock:
             if self._conn.closed:
                 raise BackendError("lab server is closed")
             try:
                 self._conn.send(msg)
-                if not self._conn.poll(self.options.request_timeout_s):
+                if not self._conn.poll(timeout_s):
                     raise BackendError(
                         f"lab server at {self.host} did not answer {msg[0]!r} within "
-                        f"{self.options.request_timeout_s:.0f} s"
+                        f"{timeout_s:.0f} s"
                     )
                 kind, payload = self._conn.recv()
             except (EOFError, BrokenPipeError, ConnectionResetError, OSError) as exc:
@@ -214,6 +224,23 @@ class LabServer:
         if kind != "ok":
             raise BackendError(f"lab server at {self.host}: {payload}")
         return payload
+
+    # -- the lockstep clock (lab.clock=lockstep; see backends/lab/lockstep.py) -----------------
+
+    def advance(self, until_tick: int, expect: Activity | None = None) -> HeldStatus:
+        """Let a lockstep server step to tick ``until_tick`` (once ``expect``, a robot motion or
+        a gripper action, has started) and hold there; returns where it is held."""
+        n = max(0, until_tick - self._held_ticks)
+        timeout_s = self.options.request_timeout_s + EXPECT_TIMEOUT_S + 0.02 * n
+        status = HeldStatus(*self._request("advance", int(until_tick), expect, timeout_s=timeout_s))
+        self._held_ticks = status.ticks
+        return status
+
+    def held(self) -> HeldStatus:
+        """Where a lockstep server is held now."""
+        status = HeldStatus(*self._request("clock"))
+        self._held_ticks = status.ticks
+        return status
 
     def object_poses(self) -> dict[str, F64]:
         """Ground-truth ``T_base_object`` of every cube (lab knowledge, not the robot's)."""

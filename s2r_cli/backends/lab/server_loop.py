@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from s2r_cli.backends.lab.child_process import ParentWatch, child_main
+from s2r_cli.backends.lab.lockstep import LockstepLoop
 from s2r_cli.backends.lab.scene import (
     add_lab_scene,
     joint_name,
@@ -158,15 +159,65 @@ def server_main(conn: Connection, watch: ParentWatch) -> None:
         mujoco.mj_forward(model, data)
         return pose_of(name)
 
-    dt_wall = SIM_DT_S / options.realtime_factor
     t0 = time.perf_counter()
-    deadline = t0
+    sim_t0 = float(data.time)
     ticks = late = resyncs = 0
     busy_s = 0.0
-    sim_t0 = float(data.time)
-    meter = RealtimeMeter(options.realtime or RealtimeBound())
+    lockstep = options.clock == "lockstep"
+    meter = RealtimeMeter(options.realtime or RealtimeBound(), lockstep=lockstep)
     meter.reset(t0)
     stale0 = 0
+
+    def answer(cmd: str, args: tuple[Any, ...]) -> Any:
+        """The control requests (``server``'s docstring lists them)."""
+        nonlocal stale0
+        if cmd == "poses":
+            return {name: pose_of(name) for name in cubes}
+        if cmd == "place":
+            return place(args[0], args[1])
+        if cmd == "time":
+            return float(data.time)
+        if cmd == "qpos":
+            return (float(data.time), data.qpos.copy())
+        if cmd == "stats":
+            n = tick.ticks if tick is not None and lockstep else ticks
+            return (float(data.time) - sim_t0, time.perf_counter() - t0, n, late, resyncs, busy_s)
+        if cmd == "rt_reset":
+            meter.reset(time.perf_counter())
+            stale0 = tick.gate.stale_commands if tick is not None else 0
+            return None
+        if cmd == "rt":
+            stale = tick.gate.stale_commands - stale0 if tick is not None else 0
+            return meter.figures(stale).to_json()
+        raise ValueError(f"unknown lab request {cmd!r}")
+
+    if lockstep:
+        if tick is None:
+            with contextlib.suppress(Exception):
+                conn.send(("error", "lab.clock=lockstep needs the lean tick (fast_tick)"))
+            return
+        loop = LockstepLoop(
+            tick,
+            conn,
+            watch,
+            answer,
+            meter,
+            abort_on_violation=options.abort_on_violation,
+            command_timeout_s=options.lockstep_command_timeout_s,
+        )
+        try:
+            loop.run()
+        except EOFError:
+            return
+        finally:
+            with contextlib.suppress(Exception):
+                server.cleanup()
+            with contextlib.suppress(Exception):
+                sim.cleanup()
+        return
+
+    dt_wall = SIM_DT_S / options.realtime_factor
+    deadline = t0
     try:
         while True:
             t_tick = time.perf_counter()
@@ -191,37 +242,12 @@ def server_main(conn: Connection, watch: ParentWatch) -> None:
                     msg = conn.recv()
                 except EOFError:  # the parent closed its end
                     return
-                cmd, args = msg[0], msg[1:]
+                cmd, args = msg[0], tuple(msg[1:])
                 try:
                     if cmd == "stop":
                         conn.send(("ok", None))
                         return
-                    if cmd == "poses":
-                        reply: Any = {name: pose_of(name) for name in cubes}
-                    elif cmd == "place":
-                        reply = place(args[0], args[1])
-                    elif cmd == "time":
-                        reply = float(data.time)
-                    elif cmd == "qpos":
-                        reply = (float(data.time), data.qpos.copy())
-                    elif cmd == "stats":
-                        reply = (
-                            float(data.time) - sim_t0,
-                            time.perf_counter() - t0,
-                            ticks,
-                            late,
-                            resyncs,
-                            busy_s,
-                        )
-                    elif cmd == "rt_reset":
-                        meter.reset(time.perf_counter())
-                        stale0 = tick.gate.stale_commands if tick is not None else 0
-                        reply = None
-                    elif cmd == "rt":
-                        stale = tick.gate.stale_commands - stale0 if tick is not None else 0
-                        reply = meter.figures(stale).to_json()
-                    else:
-                        raise ValueError(f"unknown lab request {cmd!r}")
+                    reply = answer(cmd, args)
                     conn.send(("ok", reply))
                 except (EOFError, BrokenPipeError):
                     return

@@ -34,6 +34,7 @@ A velocity or torque motion is refused (the motion is stopped, franky raises on 
 from __future__ import annotations
 
 import select
+import socket
 from typing import Any
 
 import numpy as np
@@ -41,6 +42,7 @@ import pinocchio as pin
 
 from s2r_cli.backends.lab.commands import CommandGate
 from s2r_cli.backends.lab.packets import (
+    MESSAGE_ID,
     PACKET_BYTES,
     UDP_COMMAND_BYTES,
     Packets,
@@ -160,11 +162,11 @@ class LabTick:
 
     def run_once(self) -> list[Any]:
         """Commands, control, one MuJoCo step, state, packets. Returns the readable extra fds."""
-        ready = self._poll()
+        ready = self.poll()
         self.step({id(x) for x in ready})
         return [x for x in ready if any(x is e for e in self._extra)]
 
-    def _poll(self) -> list[Any]:
+    def poll(self, timeout_s: float = 0.0) -> list[Any]:
         """One ``select`` over every socket that exists now and the extra fds."""
         watch: list[Any] = [*self._extra]
         for s in (self.rs, self.gs):
@@ -175,7 +177,45 @@ class LabTick:
                 watch.append(sock)
             if s._FrankaServer__udp_socket is not None:
                 watch.append(s._FrankaServer__udp_socket)
-        return select.select(watch, [], [], 0)[0] if watch else []
+        if not watch:
+            return []
+        return select.select(watch, [], [], timeout_s)[0]
+
+    # -- held (the lockstep loop between its grants of simulated time) -------------------------
+
+    def serve_tcp_held(self, ready_ids: set[int]) -> None:
+        """The TCP commands of a held server (a Move, a gripper action), without a step."""
+        self.note_motion_start()
+        self._serve_tcp(self.rs, ready_ids)
+        self.note_motion_start()
+        if self.gs is not None:
+            self._serve_tcp(self.gs, ready_ids)
+
+    def drop_stale_commands(self) -> bool:
+        """Drop the UDP commands that answer a state from before the current motion (the
+        :attr:`gate`'s rule); True when a command of the current motion waits on the socket."""
+        udp = self.rs._FrankaServer__udp_socket
+        self.gate.note_motion_start()
+        while udp is not None:
+            try:
+                head = udp.recv(MESSAGE_ID.size, socket.MSG_PEEK)
+            except (BlockingIOError, InterruptedError):
+                return False
+            except OSError:
+                return False
+            if len(head) < MESSAGE_ID.size or not self.gate.is_stale(head):
+                return True
+            udp.recv_into(self._ubuf)
+            self.gate.stale_commands += 1
+        return False
+
+    def resend_last(self) -> None:
+        """The last robot state again, with its message id (libfranka waits on: keep-alive)."""
+        self._packets.resend()
+
+    def send_held_state(self) -> None:
+        """The held state (robot and gripper) under fresh message ids, without a step."""
+        self._packets.send(self.ticks)
 
     def step(self, ready_ids: set[int]) -> None:
         """One tick, given the ids of the readable sockets."""

@@ -4,6 +4,9 @@ placement_error_std_m: 0.012
 placement_error_max_m: 0.034
 pointing_height_m: 0.08
 seed: 0
+# wall: real time, as a real cell (default); lockstep: the lab's own clock, one 1 ms tick per
+# libfranka exchange (repeatable, load-proof, faster than real time when the CPU has room)
+clock: wall
 realtime_min_sim_wall: 0.5
 realtime_window_ms: 500
 max_missed_commands: 20

@@ -50,6 +50,21 @@ def pytest_make_collect_report(
     return report
 
 
+# --- scheduling ------------------------------------------------------------------------------
+# libfranka raises the threads it touches to SCHED_FIFO 99; a test thread left there makes every
+# process the later tests start a real-time task (a `while True: pass` load process then starved
+# the whole machine: docs/ARCHITECTURE.md, "Helper processes and the scheduler").
+
+
+@pytest.fixture(autouse=True)
+def _test_thread_stays_ordinary() -> Generator[None, None, None]:
+    yield
+    policy = os.sched_getscheduler(0)
+    if policy != os.SCHED_OTHER:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))  # for the tests after it
+        pytest.fail(f"the test left its thread on scheduling policy {policy} (SCHED_FIFO is 1)")
+
+
 # --- the lab's clock ---------------------------------------------------------------------------
 # Every test that is not about real time runs the lab on its own clock (lab.clock=lockstep):
 # repeatable, and untouched by whatever else loads the machine. The tests of real time itself
@@ -59,18 +74,25 @@ def pytest_make_collect_report(
 LOCKSTEP = "lab.clock=lockstep"
 
 
+#: the commands that drive the lab (the others' configs, an expert set's manifest for one, stay
+#: exactly the defaults)
+LAB_COMMANDS = ("replay", "calibrate", "evaluate")
+
+
 @pytest.fixture(autouse=True)
 def _lab_on_its_own_clock(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
     if request.node.get_closest_marker("wall_clock"):
         return
-    import s2r_cli.cli.common as common
+    import importlib
 
-    real = common.load_config
+    for name in LAB_COMMANDS:
+        module = importlib.import_module(f"s2r_cli.cli.commands.{name}")
+        real = module.build_config
 
-    def load_config(config_file: Path | None = None, overrides=(), *args, **kwargs) -> Config:
-        return real(config_file, (LOCKSTEP, *overrides), *args, **kwargs)
+        def build_config(config: Path | None, overrides=None, real=real) -> Config:
+            return real(config, [LOCKSTEP, *(overrides or ())])
 
-    monkeypatch.setattr(common, "load_config", load_config)
+        monkeypatch.setattr(module, "build_config", build_config)
 
 
 @pytest.fixture(scope="session")

@@ -12,7 +12,7 @@ PKG = REPO / "s2r_cli"
 #: a module is one concept: past this many lines it is split
 MAX_MODULE_LINES = 420
 #: what may sit at the top of the package besides the stage packages
-TOP_LEVEL = {"__init__.py", "__main__.py", "errors.py", "tasks.py", "py.typed"}
+TOP_LEVEL = {"__init__.py", "__main__.py", "errors.py", "tasks.py", "scheduling.py", "py.typed"}
 STAGES = {
     "geometry", "execution", "backends", "storage", "recording", "experts", "rollout",
     "evaluate", "policy", "export", "gap", "metrics", "cli", "config", "identify", "parallel",
@@ -49,7 +49,9 @@ def import_time_deps(path: Path, known: dict[str, Path]) -> set[str]:
 
 def test_the_top_of_the_package_shows_the_stages():
     entries = {p.name for p in PKG.iterdir() if p.name != "__pycache__"}
-    assert entries - TOP_LEVEL - STAGES == set(), "modules at the top beyond config/errors/tasks"
+    assert entries - TOP_LEVEL - STAGES == set(), (
+        "modules at the top beyond config/errors/tasks/scheduling"
+    )
     assert STAGES <= entries
 
 

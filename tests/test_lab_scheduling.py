@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from s2r_cli.backends.franky.connect import calling_thread_scheduling_kept
+from s2r_cli.scheduling import calling_thread_scheduling_kept
 from s2r_cli.backends.lab.backend import LabBackend
 from s2r_cli.backends.lab.server import LabServer
 from s2r_cli.config import Config

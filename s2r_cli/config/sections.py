@@ -245,7 +245,7 @@ class LabConfig(_Section):
         2,
         ge=0,
         description="an episode aborted for real time is redone at once this many times "
-        "(same scene, same operator draw) before it is left to --resume",
+        "(same scene, same operator draw) before it is left to --resume; lab.clock=wall only",
     )
     physics: LabPhysicsConfig = LabPhysicsConfig()
 

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from s2r_cli.errors import ExportError
+from s2r_cli.scheduling import calling_thread_scheduling_kept
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import (
     ExportEpisode,
@@ -151,18 +152,19 @@ def export_lerobot(
         written.append(w)
 
     written: list[WrittenEpisode] = []
-    result = write_lerobot(
-        load_all(),
-        out,
-        repo_id,
-        config=config,
-        resume=resume,
-        image_size=image_size,
-        source=src.describe(),
-        on_episode=on_episode,
-        env_state=env_state,
-        images=images,
-    )
+    with calling_thread_scheduling_kept():  # LeRobot's video encoding raises it to SCHED_FIFO 99
+        result = write_lerobot(
+            load_all(),
+            out,
+            repo_id,
+            config=config,
+            resume=resume,
+            image_size=image_size,
+            source=src.describe(),
+            on_episode=on_episode,
+            env_state=env_state,
+            images=images,
+        )
     frames = sum(w.frames for w in result.written)
     return ExportSummary(
         source=source,

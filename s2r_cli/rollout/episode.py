@@ -110,7 +110,10 @@ def record_episode(
 ) -> RecordedEpisode[R]:
     """Set the scene, record ``run`` into the episode's bag and put its entry into ``session``
     (see the module doc for what an interruption does)."""
-    retries, attempt = runner.config.lab.realtime_retries, 0
+    # On the lab's own clock (lab.clock=lockstep) no load stops an episode: what does is a
+    # client silent for seconds or a reflex, not the machine's fault to be retried away.
+    lab = runner.config.lab
+    retries, attempt = (lab.realtime_retries if lab.clock == "wall" else 0), 0
     while True:
         done = _record_once(runner, session, spec, run)
         if done.run is not None:

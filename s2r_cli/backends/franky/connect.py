@@ -9,14 +9,13 @@ one line (``tests/test_fr3_connect.py``).
 from __future__ import annotations
 
 import contextlib
-import os
 import socket
 import struct
 import time
-from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from s2r_cli.errors import BackendError
+from s2r_cli.scheduling import calling_thread_scheduling_kept
 
 if TYPE_CHECKING:
     from s2r_cli.backends.franky.config import FrankyDriverConfig
@@ -117,28 +116,6 @@ def probe_libfranka(host: str, port: int, timeout_s: float, what: str = "robot")
                 sock.settimeout(max(deadline - time.monotonic(), 1e-3))
                 if not sock.recv(4096):
                     break
-
-
-@contextlib.contextmanager
-def calling_thread_scheduling_kept() -> Iterator[None]:
-    """Restore the calling thread's scheduling policy and priority on the way out.
-
-    libfranka's ``Robot`` constructor raises the thread that builds it to ``SCHED_FIFO`` at
-    priority 99 and leaves it there (measured: ``(0, 0)`` before ``franky.Robot``, ``(1, 99)``
-    after). franky runs every motion's 1 kHz loop in a thread of its own, which libfranka
-    raises again, so the caller's thread does not need it, and keeping it is harmful: the
-    s2r main thread (planning, recording, Python) would compete with the control loop at its
-    own priority, and every process started from it afterwards inherits ``SCHED_FIFO`` 99. In the
-    test suite that made a ``while True: pass`` load process a real-time hog that starved the
-    lab's renderer (pinned by llvmpipe to the same core) for over 60 s: "lab renderer did not
-    start within 60 s" (docs/ARCHITECTURE.md, "Helper processes and the scheduler")."""
-    policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
-    try:
-        yield
-    finally:
-        with contextlib.suppress(OSError):
-            if (os.sched_getscheduler(0), os.sched_getparam(0)) != (policy, param):
-                os.sched_setscheduler(0, policy, param)
 
 
 def open_robot(

@@ -74,7 +74,7 @@ def ordinary_scheduling() -> None:
 
     A helper inherits its parent's policy: started from a thread that libfranka had raised to
     ``SCHED_FIFO`` 99, a helper ran as a real-time task that never yields its core (see
-    ``franky.connect.calling_thread_scheduling_kept``, which now keeps the parent's thread
+    ``scheduling.calling_thread_scheduling_kept``, which now keeps the parent's thread
     ordinary; this is the helper's own guarantee). Lowering one's own policy is always
     permitted."""
     with contextlib.suppress(OSError):

@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from s2r_cli.scheduling import calling_thread_scheduling_kept
 from s2r_cli.backends.lab.backend import LabBackend
 from s2r_cli.backends.lab.server import LabServer
 from s2r_cli.config import Config
+from s2r_cli.scheduling import calling_thread_scheduling_kept
 
 
 def policy_of(pid: int) -> int:

@@ -14,7 +14,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from s2r_cli.errors import ExportError
-from s2r_cli.scheduling import calling_thread_scheduling_kept
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import (
     ExportEpisode,
@@ -25,6 +24,7 @@ from s2r_cli.export.lerobot_writer import (
 )
 from s2r_cli.export.sources import SourceEpisode, open_source
 from s2r_cli.policy.env_state import EnvStateSpec
+from s2r_cli.scheduling import calling_thread_scheduling_kept
 
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 

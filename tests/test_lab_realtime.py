@@ -82,8 +82,8 @@ def test_a_lab_below_real_time_aborts_the_episode_and_the_rerun_redoes_it(
 def test_under_load_every_episode_is_ordinary_or_aborted_for_real_time(expert_set, tmp_path):
     out = tmp_path / "loaded"
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-    try:
-        result = replay(expert_set, out, "0-3")
+    try:  # no retries: the subject is what each attempt records, not getting every one done
+        result = replay(expert_set, out, "0-3", "--set", "lab.realtime_retries=0")
     finally:
         busy.kill()
         busy.wait()

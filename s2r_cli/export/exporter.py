@@ -24,7 +24,6 @@ from s2r_cli.export.lerobot_writer import (
 )
 from s2r_cli.export.sources import SourceEpisode, open_source
 from s2r_cli.policy.env_state import EnvStateSpec
-from s2r_cli.scheduling import calling_thread_scheduling_kept
 
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -152,19 +151,18 @@ def export_lerobot(
         written.append(w)
 
     written: list[WrittenEpisode] = []
-    with calling_thread_scheduling_kept():  # LeRobot's video encoding raises it to SCHED_FIFO 99
-        result = write_lerobot(
-            load_all(),
-            out,
-            repo_id,
-            config=config,
-            resume=resume,
-            image_size=image_size,
-            source=src.describe(),
-            on_episode=on_episode,
-            env_state=env_state,
-            images=images,
-        )
+    result = write_lerobot(
+        load_all(),
+        out,
+        repo_id,
+        config=config,
+        resume=resume,
+        image_size=image_size,
+        source=src.describe(),
+        on_episode=on_episode,
+        env_state=env_state,
+        images=images,
+    )
     frames = sum(w.frames for w in result.written)
     return ExportSummary(
         source=source,

@@ -43,6 +43,7 @@ from s2r_cli.export.lerobot_api import (
 from s2r_cli.export.lerobot_api import quiet as _quiet  # the name bench/bench_export.py uses
 from s2r_cli.export.sidecar import SIDECAR_NAME, ExportSidecar
 from s2r_cli.policy.env_state import EnvStateSpec
+from s2r_cli.scheduling import calling_thread_scheduling_kept
 
 __all__ = [
     "ACTION_KEY",
@@ -210,7 +211,8 @@ def write_lerobot(
     sidecar: ExportSidecar | None = None
     written: list[WrittenEpisode] = []
     created = False
-    with _quiet():
+    # LeRobot's video encoding raises this thread to SCHED_FIFO 99 and leaves it there
+    with _quiet(), calling_thread_scheduling_kept():
         if resumed:
             ds, sidecar = _open_existing(LeRobotDataset, out, repo_id, config)
             _check_features(sidecar, out, env_state, images)

@@ -597,6 +597,7 @@ def test_partial_episode_is_discarded_not_encoded_into_the_next(tmp_path: Path) 
         discard_partial_episode,
         require_lerobot,
     )
+    from s2r_cli.scheduling import calling_thread_scheduling_kept
 
     LeRobotDataset = require_lerobot()
     out = tmp_path / "ds"
@@ -610,8 +611,9 @@ def test_partial_episode_is_discarded_not_encoded_into_the_next(tmp_path: Path) 
     assert not list(out.glob("images/*/episode-*"))
     for i in range(6):
         ds.add_frame(_frame(good, i))
-    ds.save_episode()
-    ds.finalize()
+    with calling_thread_scheduling_kept():  # LeRobot's video encoding raises it to SCHED_FIFO
+        ds.save_episode()
+        ds.finalize()
     episodes = pd.read_parquet(next((out / "meta" / "episodes").rglob("*.parquet")))
     assert episodes["videos/observation.images.front/to_timestamp"].tolist() == [
         pytest.approx(6 / 4)

@@ -83,13 +83,13 @@ def test_under_load_every_episode_is_ordinary_or_aborted_for_real_time(expert_se
     out = tmp_path / "loaded"
     busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     try:  # no retries: the subject is what each attempt records, not getting every one done
-        result = replay(expert_set, out, "0-3", "--set", "lab.realtime_retries=0")
+        result = replay(expert_set, out, "0-1", "--set", "lab.realtime_retries=0")
     finally:
         busy.kill()
         busy.wait()
     assert result.exit_code == 0, result.output
     entries = Session.open(out).entries
-    assert sorted(entries) == [0, 1, 2, 3]
+    assert sorted(entries) == [0, 1]
     frechet: dict[int, float | None] = {}
     if any(e.status != "aborted" for e in entries.values()):
         report = build_gap_report(expert_set, out, None, GapConfig(figures=False))

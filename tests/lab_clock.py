@@ -6,11 +6,6 @@ from __future__ import annotations
 from s2r_cli.config import Config
 
 
-def with_clock(cfg: Config, clock: str) -> Config:
-    """``cfg`` with ``lab.clock`` set to ``clock`` (``wall`` or ``lockstep``)."""
-    return cfg.model_copy(update={"lab": cfg.lab.model_copy(update={"clock": clock})})
-
-
 def lockstep(cfg: Config) -> Config:
-    """``cfg`` with the lab on its own clock."""
-    return with_clock(cfg, "lockstep")
+    """``cfg`` with the lab on its own clock (``lab.clock=lockstep``)."""
+    return cfg.model_copy(update={"lab": cfg.lab.model_copy(update={"clock": "lockstep"})})

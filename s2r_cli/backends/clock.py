@@ -126,10 +126,6 @@ class LockstepClock:
         self.epoch0_s = float(math.floor(time.time()))
         self._ticks = server.held().ticks
 
-    @property
-    def ticks(self) -> int:
-        return self._ticks
-
     def now_s(self) -> float:
         return self.epoch0_s + self._ticks * TICK_S
 

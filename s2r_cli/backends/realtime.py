@@ -129,7 +129,19 @@ class RealtimeMeter:
         self._max_run = 0
         self.violation: str | None = None
 
-    def tick(self, start_s: float, in_motion: bool, new_command: bool) -> str | None:
+    def tick(
+        self, start_s: float, in_motion: bool, new_command: bool, reflex: str | None = None
+    ) -> str | None:
+        """Account one tick. ``reflex``: why the robot refused a command in it (the lab's
+        :class:`~s2r_cli.backends.lab.commands.CommandGate`); inside a motion it is recorded as
+        the violation if none is yet, and returned, so the caller stops the motion."""
+        violation = self._account(start_s, in_motion, new_command)
+        if reflex is not None and in_motion:
+            self.flag(reflex)
+            return violation or reflex
+        return violation
+
+    def _account(self, start_s: float, in_motion: bool, new_command: bool) -> str | None:
         b, i = self.bound, self._n % self.bound.window_ticks
         gap = start_s - self._last if self._n else 0.0
         late = 1 if gap >= b.late_tick_s else 0

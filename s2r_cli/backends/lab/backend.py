@@ -212,8 +212,7 @@ class LabBackend:
                 )
             if server_options.realtime is None:  # not set by the caller: the config's
                 server_options = dataclasses.replace(server_options, realtime=realtime_bound(cfg))
-            if server_options.clock != cfg.lab.clock:
-                server_options = dataclasses.replace(server_options, clock=cfg.lab.clock)
+            server_options = dataclasses.replace(server_options, clock=cfg.lab.clock)
             self._server = LabServer(
                 cfg.scene,
                 cfg.camera,

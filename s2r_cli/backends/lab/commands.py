@@ -45,6 +45,11 @@ class CommandGate:
             if motion_id:
                 self._motion_first_state = self.rs._FrankaServer__message_id
 
+    def take_reflex(self) -> str | None:
+        """The reflex of the last tick, if any, cleared (the server loop reads it once)."""
+        reflex, self.reflex = self.reflex, None
+        return reflex
+
     def is_stale(self, data: bytes) -> bool:
         """Whether a command (its first 8 bytes suffice) answers a state from before the
         current motion (see :meth:`accept`)."""
@@ -62,10 +67,10 @@ class CommandGate:
         finished, and the arm skips a whole motion (``tests/test_lab_tick.py`` shows it). A real
         FR3 ignores them; so does the lab. Returns whether the command was taken."""
         self.note_motion_start()
-        (message_id,) = MESSAGE_ID.unpack_from(data)
-        if self._motion_id and message_id < self._motion_first_state:
+        if self.is_stale(data):
             self.stale_commands += 1
             return False
+        (message_id,) = MESSAGE_ID.unpack_from(data)
         if not self._within_velocity_limits(data, message_id):
             return False
         self.rs._handle_udp_command(data)

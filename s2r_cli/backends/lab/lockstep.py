@@ -150,12 +150,7 @@ class LockstepLoop:
         new_command = bool(rs._FrankaRobotServer__has_new_command)
         if in_motion and new_command:
             self._answered_motion = rs.current_motion_id
-        violation = self.meter.tick(t_tick, in_motion, new_command)
-        if tick.gate.reflex is not None:
-            if in_motion:
-                self.meter.flag(tick.gate.reflex)
-                violation = violation or tick.gate.reflex
-            tick.gate.reflex = None
+        violation = self.meter.tick(t_tick, in_motion, new_command, tick.gate.take_reflex())
         if violation and self.abort_on_violation and in_motion:
             rs.stop_motion()
         self._last_send = time.monotonic()

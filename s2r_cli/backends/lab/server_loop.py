@@ -229,12 +229,8 @@ def server_main(conn: Connection, watch: ParentWatch) -> None:
             ticks += 1
             in_motion = rs.current_motion_id > 0
             new_command = bool(rs._FrankaRobotServer__has_new_command)
-            violation = meter.tick(t_tick, in_motion, new_command)
-            if tick is not None and tick.gate.reflex is not None:
-                if in_motion:
-                    meter.flag(tick.gate.reflex)
-                    violation = violation or tick.gate.reflex
-                tick.gate.reflex = None
+            reflex = tick.gate.take_reflex() if tick is not None else None
+            violation = meter.tick(t_tick, in_motion, new_command, reflex)
             if violation and options.abort_on_violation:
                 rs.stop_motion()  # the Move is preempted: franky raises on the client
             while pipe_ready and conn.poll():

@@ -7,7 +7,8 @@ is an :class:`S2RError`. The CLI maps it to one red line and exit code 1 in one 
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+import re
+from collections.abc import Iterable, Mapping
 
 
 class S2RError(Exception):
@@ -20,6 +21,30 @@ class ConfigError(S2RError):
 
 class InputError(S2RError):
     """A command-line argument or an input folder is wrong."""
+
+
+class RequestError(InputError):
+    """A field of an engine request is wrong.
+
+    The message names request fields as ``{field}`` placeholders (``"{out} runs/x: folder is
+    not empty; pass {resume} to continue it"``): ``str()`` gives the field names, which is what
+    a library caller set; the CLI renders them as the flags it built the request from
+    (:meth:`render`), so one engine message serves both."""
+
+    FIELD = re.compile(r"\{([a-z_][a-z0-9_]*)\}")
+
+    def __init__(self, template: str) -> None:
+        self.template = template
+        super().__init__(self.render({}))
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The request fields the message names, in order."""
+        return tuple(dict.fromkeys(self.FIELD.findall(self.template)))
+
+    def render(self, names: Mapping[str, str]) -> str:
+        """The message with each field named by ``names`` (a field not in it: by itself)."""
+        return self.FIELD.sub(lambda m: names.get(m.group(1), m.group(1)), self.template)
 
 
 class EpisodeFileError(S2RError):

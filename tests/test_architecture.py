@@ -12,7 +12,15 @@ PKG = REPO / "s2r_cli"
 #: a module is one concept: past this many lines it is split
 MAX_MODULE_LINES = 420
 #: what may sit at the top of the package besides the stage packages
-TOP_LEVEL = {"__init__.py", "__main__.py", "errors.py", "tasks.py", "scheduling.py", "py.typed"}
+TOP_LEVEL = {
+    "__init__.py",
+    "__main__.py",
+    "errors.py",
+    "tasks.py",
+    "scheduling.py",
+    "progress.py",
+    "py.typed",
+}
 STAGES = {
     "geometry", "execution", "backends", "storage", "recording", "experts", "rollout",
     "evaluate", "policy", "export", "gap", "metrics", "cli", "config", "identify", "parallel",

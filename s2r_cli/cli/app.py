@@ -14,7 +14,7 @@ from typer.core import TyperGroup
 
 from s2r_cli import __version__
 from s2r_cli.cli.common import err_console
-from s2r_cli.errors import S2RError
+from s2r_cli.errors import RequestError, S2RError
 
 if TYPE_CHECKING:  # typer runs on its vendored copy of click
     from typer._click import Context
@@ -74,8 +74,9 @@ class S2RGroup(TyperGroup):
         try:
             return super().invoke(ctx)
         except S2RError as exc:
+            line = exc.render(self._flags(ctx)) if isinstance(exc, RequestError) else str(exc)
             err_console.print(
-                f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True
+                f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True
             )
             raise typer.Exit(1) from None
         except KeyboardInterrupt:
@@ -83,6 +84,18 @@ class S2RGroup(TyperGroup):
                 "[yellow]interrupted[/]: finished work is kept; rerun with --resume to continue"
             )
             raise typer.Exit(130) from None
+
+    def _flags(self, ctx: Context) -> dict[str, str]:
+        """Request field -> the flag of the running command that sets it (a command's
+        parameters are named as the fields of the request it builds)."""
+        name = ctx.invoked_subcommand
+        command = self.get_command(ctx, name) if name else None
+        flags: dict[str, str] = {}
+        for param in command.params if command is not None else ():
+            longs = [o for o in param.opts if o.startswith("--")]
+            if param.name:
+                flags[param.name] = longs[0] if longs else param.name.upper()
+        return flags
 
 
 app = typer.Typer(

@@ -20,6 +20,7 @@ from rich.progress import (
 from rich.table import Table
 
 from s2r_cli.config import Config, load_config
+from s2r_cli.policy.protocol import API_KEY_ENV
 
 console = Console()
 err_console = Console(stderr=True)
@@ -43,14 +44,88 @@ SetOpt = Annotated[
     ),
 ]
 
+ResumeOpt = Annotated[
+    bool,
+    typer.Option("--resume", help="Continue the interrupted work in --out (finished items kept)."),
+]
+OverwriteOpt = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite", help="Replace what this command wrote in --out (never another folder)."
+    ),
+]
 SessionResumeOpt = Annotated[
     bool,
     typer.Option(
         "--resume",
         help="Continue the session in --out (finished episodes are skipped, aborted ones "
-        "redone); without it, a session there that lists episodes is refused.",
+        "redone); without it or --overwrite, a folder that is not empty is refused.",
     ),
 ]
+SessionOverwriteOpt = Annotated[
+    bool,
+    typer.Option(
+        "--overwrite",
+        help="Replace the session in --out (refused if the folder holds no session.json).",
+    ),
+]
+WorkersOpt = Annotated[
+    int,
+    typer.Option("--workers", "-j", help="Worker processes (the output does not depend on it)."),
+]
+RayOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--ray",
+        metavar="auto|ADDRESS",
+        help="Run on a Ray cluster: 'auto' (the cluster this node belongs to) or the head's "
+        "HOST:PORT. Needs the ray extra; --workers is then unused.",
+        show_default=False,
+    ),
+]
+DeviceOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--device", help="torch device of a lerobot: policy (cpu, cuda).", show_default=False
+    ),
+]
+
+
+def experts_option(help: str) -> Any:
+    """``--experts/-e``, an expert set folder (``help``: what the command reads it for)."""
+    return typer.Option("--experts", "-e", help=help, show_default=False)
+
+
+def out_option(help: str) -> Any:
+    """``--out/-o``, the folder a command writes (``help``: what it holds)."""
+    return typer.Option("--out", "-o", help=help, show_default=False)
+
+
+def session_option(help: str) -> Any:
+    """``--session``, a recorded session folder read by a command (no short flag: ``-s`` is
+    ``--set``)."""
+    return typer.Option("--session", help=help, show_default=False)
+
+
+def backend_option(help: str = "sim | lab | fr3") -> Any:
+    """``--backend/-b``, the robot backend."""
+    return typer.Option("--backend", "-b", help=help)
+
+
+def policy_option(help: str) -> Any:
+    """``--policy/-p``, a policy spec."""
+    return typer.Option("--policy", "-p", help=help, show_default=False)
+
+
+def api_key_option(help: str) -> Any:
+    """``--api-key`` (or the ``S2R_API_KEY`` environment variable), the policy server's key
+    (``help``: who sends it)."""
+    return typer.Option(
+        "--api-key",
+        envvar=API_KEY_ENV,
+        help=f"{help} Prefer the environment variable: a command line is visible to other users.",
+        show_default=False,
+    )
 
 
 def guide_option(default: str) -> Any:

@@ -9,12 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.config import SceneConfig, TasksConfig
 from s2r_cli.errors import InputError, choices
-
-F64 = NDArray[np.float64]
+from s2r_cli.geometry.arrays import F64
 
 DIRECTIONS: dict[str, F64] = {
     "left": np.array([0.0, 1.0, 0.0]),

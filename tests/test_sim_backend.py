@@ -12,11 +12,12 @@ from typing import Any
 import numpy as np
 import pytest
 
-from s2r_cli.backends.base import F64, RobotState
+from s2r_cli.backends.base import RobotState
 from s2r_cli.backends.sim.backend import SimBackend
 from s2r_cli.backends.sim.driver import check_joint_path
 from s2r_cli.backends.sim.scene import SimSceneParams
 from s2r_cli.errors import BackendError, ConfigError, SafetyError, UnreachableError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.kinematics import (
     DQ_MAX_RAD_S,
     Q_MAX_RAD,

@@ -23,7 +23,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-F64 = NDArray[np.float64]
+from s2r_cli.geometry.arrays import F64
 
 
 @dataclass(frozen=True)

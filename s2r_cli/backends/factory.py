@@ -5,10 +5,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
-from s2r_cli.backends.base import F64, Camera, RobotDriver, World
+from s2r_cli.backends.base import Camera, RobotDriver, World
 from s2r_cli.backends.realtime import RealtimeAccount
 from s2r_cli.config import Config
 from s2r_cli.errors import InputError, choices
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.tasks import judge_success, task_by_name
 
 if TYPE_CHECKING:  # the sim package imports PyBullet; the alias is only a type

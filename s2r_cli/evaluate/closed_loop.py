@@ -21,20 +21,17 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Literal, TypeVar
 
-import numpy as np
-from numpy.typing import NDArray
-
 from s2r_cli.errors import PolicyConnectionError, PolicyError, PoseError, S2RError, SafetyError
 from s2r_cli.evaluate.trials import TrialSpec
 from s2r_cli.execution.executor import ActionPlan, Plan
 from s2r_cli.execution.safety import clip_to_workspace
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import TargetChunk, check_chunk, chunk2traj
 from s2r_cli.policy.base import Policy
 from s2r_cli.policy.protocol import check_reply, make_observation
 from s2r_cli.recording.writer import EpisodeRecorder
 from s2r_cli.rollout.runner import EpisodeRunner, EpisodeTape
 
-F64 = NDArray[np.float64]
 T = TypeVar("T")
 #: Why a trial's loop ended: ``success`` (the world reported success after a chunk), ``budget``
 #: (all chunks ran, then the success label), ``policy`` (the policy failed or returned an invalid

@@ -18,19 +18,17 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.config import Config
 from s2r_cli.errors import InputError, S2RError
 from s2r_cli.execution.executor import Executor, plan_open_loop
 from s2r_cli.experts.expert_set import ExpertSet
 from s2r_cli.experts.scripted import ScriptedPusher
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.policy.base import EpisodeContext
 from s2r_cli.rollout.runner import EventFn
 from s2r_cli.tasks import ALL_TASKS, Task, sample_scene
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

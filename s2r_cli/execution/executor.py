@@ -15,17 +15,15 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.backends.base import RobotDriver, StateListener
 from s2r_cli.config import ExecutorConfig, SafetyConfig
 from s2r_cli.errors import SafetyError
 from s2r_cli.execution.safety import check_action_steps, check_poses_in_workspace, check_speed
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import TargetChunk, chain_open_loop
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.geometry.pose import check_pose, interpolate_unchecked
-
-F64 = NDArray[np.float64]
 
 #: Largest joint change between two consecutive interpolated poses before we call it an IK jump.
 MAX_JOINT_JUMP_RAD = 0.5

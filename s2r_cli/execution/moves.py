@@ -5,16 +5,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.backends.base import RobotDriver
 from s2r_cli.errors import SafetyError
 from s2r_cli.execution.executor import Executor
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import TargetChunk
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.geometry.pose import interpolate_path
-
-F64 = NDArray[np.float64]
 
 #: Joint-space step of :func:`move_to_joints`, rad.
 JOINT_STEP_RAD = 0.05

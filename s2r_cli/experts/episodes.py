@@ -16,11 +16,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.errors import EpisodeFileError, S2RError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import check_chunk
 from s2r_cli.geometry.pose import check_pose
 from s2r_cli.storage.npz import write_npz
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)

@@ -15,14 +15,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.config import ExpertConfig, SceneConfig, TasksConfig
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import actions_from_path
 from s2r_cli.geometry.pose import check_pose
 from s2r_cli.tasks import Task
-
-F64 = NDArray[np.float64]
 
 #: Half the thickness of the closed fingers along the push direction, metres.
 FINGER_HALF_M = 0.01

@@ -9,8 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.errors import ExportError
-
-F64 = NDArray[np.float64]
+from s2r_cli.geometry.arrays import F64
 
 
 @dataclass(frozen=True, eq=False)

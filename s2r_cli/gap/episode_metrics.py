@@ -17,12 +17,11 @@ from numpy.typing import NDArray
 from s2r_cli.gap.config import GapConfig
 from s2r_cli.gap.inputs import PairInput
 from s2r_cli.gap.report import EpisodeGap, ObjectGap, PathGap, PhaseMetrics
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.metrics import PHASES, Phase, resample_by_arc_length, split_by_z
 from s2r_cli.metrics.deviation import project_unchecked
 from s2r_cli.metrics.frechet import frechet_unchecked
 from s2r_cli.metrics.resample import arc_length
-
-F64 = NDArray[np.float64]
 
 #: Unit vector of the push per direction word in the task name (``push_left_red``).
 _PUSH_DIRECTIONS = {"left": np.array([0.0, 1.0, 0.0]), "right": np.array([0.0, -1.0, 0.0])}

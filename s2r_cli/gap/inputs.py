@@ -13,8 +13,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from s2r_cli.errors import InputError
+from s2r_cli.geometry.arrays import F64
 
-F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
 

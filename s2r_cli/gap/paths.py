@@ -7,9 +7,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.experts.episodes import ExpertEpisode
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.recording.reader import BagEpisode
-
-F64 = NDArray[np.float64]
 
 
 def sim_target_path(ep: ExpertEpisode) -> tuple[F64, NDArray[np.int64]]:

@@ -21,11 +21,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from s2r_cli.errors import InputError
-
-F64 = NDArray[np.float64]
+from s2r_cli.geometry.arrays import F64
 
 
 def pearson(sim: ArrayLike, real: ArrayLike) -> float:

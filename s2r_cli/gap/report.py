@@ -10,14 +10,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import numpy as np
-from numpy.typing import NDArray
-
 from s2r_cli.gap.config import GapConfig
 from s2r_cli.gap.inputs import ExcludedEpisode
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.metrics import MeanCI, Phase, Proportion
-
-F64 = NDArray[np.float64]
 
 
 @dataclass(frozen=True)

@@ -11,8 +11,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.gap.inputs import PairInput
+from s2r_cli.geometry.arrays import F64
 
-F64 = NDArray[np.float64]
 _QUAT = np.array([1.0, 0.0, 0.0, 0.0])  # TCP pointing down
 _TASKS = ("push_left_red", "push_left_blue", "push_right_red", "push_right_blue")
 

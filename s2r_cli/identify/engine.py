@@ -19,10 +19,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from s2r_cli.backends.base import F64
 from s2r_cli.config import Config, SimPhysicsConfig
 from s2r_cli.errors import InputError
 from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.identify.episodes import MeasuredEpisode, SkippedEpisode, load_measured
 from s2r_cli.identify.held_out import HeldOutComparison, compare_held_out
 from s2r_cli.identify.objective import EpisodeError, episode_error

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
 from s2r_cli.backends.realtime import RealtimeBound
 from s2r_cli.errors import InputError, S2RError, SessionError
 from s2r_cli.experts.expert_set import load_expert_set
@@ -28,6 +27,7 @@ from s2r_cli.gap.session_checks import (
     read_bag,
     realtime_problem,
 )
+from s2r_cli.geometry.arrays import F64
 
 
 @dataclass(frozen=True, eq=False)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.identify.episodes import MeasuredEpisode
 from s2r_cli.metrics.frechet import discrete_frechet
 

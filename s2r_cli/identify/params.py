@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
 from s2r_cli.config import SimPhysicsConfig
 from s2r_cli.errors import InputError, choices
+from s2r_cli.geometry.arrays import F64
 
 
 @dataclass(frozen=True)

@@ -17,12 +17,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
 from s2r_cli.backends.sim.backend import SimBackend
 from s2r_cli.backends.sim.params import sim_params_from_config
 from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.backends.sim.scene import FR3_TAU_MAX_NM, apply_physics
 from s2r_cli.config import Config, SimPhysicsConfig
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.identify.episodes import MeasuredEpisode
 
 #: force (N) the finger velocity motors may use to follow the measured width

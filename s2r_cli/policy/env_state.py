@@ -39,11 +39,9 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.errors import InputError, choices
-
-F64 = NDArray[np.float64]
+from s2r_cli.geometry.arrays import F64
 
 ENV_STATE_KEY = "observation.environment_state"
 #: The reference of observation.state's quaternion sign, ``(qx, qy, qz, qw)``: the TCP pointing

@@ -25,10 +25,10 @@ from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Connection
 
 from s2r_cli.errors import BagError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.cdr import typestore
 
-F64 = NDArray[np.float64]
 I64 = NDArray[np.int64]
 
 #: Errors rosbags (and the file system) raise for a missing, truncated or corrupt bag.

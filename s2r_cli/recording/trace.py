@@ -5,11 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.backends.base import RobotState
-
-F64 = NDArray[np.float64]
+from s2r_cli.geometry.arrays import F64
 
 
 class TraceRecorder:

@@ -13,15 +13,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.backends.factory import Backend
 from s2r_cli.config import Config
 from s2r_cli.execution.executor import Executor
 from s2r_cli.execution.moves import move_tcp_through
 from s2r_cli.experts.episodes import ExpertEpisode
+from s2r_cli.geometry.arrays import F64
 
-F64 = NDArray[np.float64]
 StepFn = Callable[[str], None]
 
 

@@ -31,15 +31,14 @@ from pathlib import Path
 from typing import Any, Generic, Literal, Protocol, TypeVar
 
 import numpy as np
-from numpy.typing import NDArray
 
 from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.errors import InputError, S2RError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.recording.writer import EpisodeRecorder
 from s2r_cli.rollout.runner import EpisodeRunner, episode_metadata
 from s2r_cli.storage.session import INDEX_NAME, EpisodeEntry, Kind, Session
 
-F64 = NDArray[np.float64]
 INTERRUPTED = "interrupted (Ctrl-C)"
 
 

@@ -36,6 +36,7 @@ from s2r_cli.config import Config
 from s2r_cli.execution.executor import ActionPlan, Executor, Plan, plan_open_loop
 from s2r_cli.execution.moves import move_tcp_through, move_to_joints
 from s2r_cli.experts.episodes import ExpertEpisode
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.recording.writer import EpisodeRecorder
 from s2r_cli.rollout.calibrate import (
@@ -45,7 +46,6 @@ from s2r_cli.rollout.calibrate import (
     calibrate_scene,
 )
 
-F64 = NDArray[np.float64]
 EventFn = Callable[[str], None]
 
 

@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
 from s2r_cli.config import Config
+from s2r_cli.geometry.arrays import F64
 
 
 @dataclass(frozen=True)

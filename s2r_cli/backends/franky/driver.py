@@ -38,7 +38,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
+from s2r_cli.backends.base import RobotState, StateListener, WaypointHook
 from s2r_cli.backends.clock import Clock, WallClock
 from s2r_cli.backends.franky.config import FrankyDriverConfig, FrankyLimits
 from s2r_cli.backends.franky.connect import open_robot
@@ -51,6 +51,7 @@ from s2r_cli.backends.franky.waypoint_timing import (
 )
 from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.errors import BackendError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.geometry.pose import check_pose, quat_angle, quat_rotate
 

@@ -18,11 +18,11 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.backends.base import F64
 from s2r_cli.backends.franky.config import FrankyDriverConfig
 from s2r_cli.backends.franky.driver import FrankyDriver
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError, InputError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.tasks import task_by_name
 
 

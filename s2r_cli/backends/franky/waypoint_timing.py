@@ -21,11 +21,9 @@ can call the executor's ``on_waypoint(j)`` as the robot starts towards waypoint 
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.pose import quat_conj, quat_mul
-
-F64 = NDArray[np.float64]
 
 
 def speed_profile(seg_s: F64, cruise: float, accel: float) -> F64:

@@ -32,7 +32,6 @@ from typing import Any
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
 from s2r_cli.backends.clock import Clock, LockstepClock, WallClock
 from s2r_cli.backends.franky.config import FrankyDriverConfig
 from s2r_cli.backends.franky.driver import FrankyDriver
@@ -47,6 +46,7 @@ from s2r_cli.backends.lab.server import (
 from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.pose import check_pose
 from s2r_cli.tasks import judge_success, task_by_name
 

@@ -12,8 +12,7 @@ from typing import Any
 import numpy as np
 
 from s2r_cli.backends.lab.packets import FINISHED_AT, MESSAGE_ID
-
-F64 = np.ndarray
+from s2r_cli.geometry.arrays import F64
 
 
 class CommandGate:

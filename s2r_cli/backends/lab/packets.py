@@ -17,8 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 from s2r_cli.backends.lab.state import N_FLOATS, STATE_FLOATS
-
-F64 = np.ndarray
+from s2r_cli.geometry.arrays import F64
 
 #: message id (uint64) + floats + motion generator mode, controller mode (uint8) + 41 errors +
 #: 41 reflex reasons + robot mode (uint8) + control command success rate (float32)

@@ -47,9 +47,8 @@ from s2r_cli.backends.lab.scene import LabSceneExtras
 from s2r_cli.backends.realtime import RealtimeBound, RealtimeFigures
 from s2r_cli.config import CameraConfig, LabPhysicsConfig, SceneConfig
 from s2r_cli.errors import BackendError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.pose import check_pose
-
-F64 = np.ndarray
 
 #: The module the server process runs (``python -m``): the loop, with its ``__main__`` guard.
 LOOP_MODULE = "s2r_cli.backends.lab.server_loop"

@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit
+from numpy.typing import NDArray
 
-F64 = np.ndarray
+from s2r_cli.geometry.arrays import F64
 
 #: The robot state's float32 fields in franky-sim's wire order (``FrankaRobotState.pack_state``).
 STATE_FLOATS: tuple[tuple[str, int], ...] = (
@@ -134,7 +135,7 @@ def update_state(
     c_explicit: bool,
     c_observed: bool,
     work: F64,
-    at: F64,
+    at: NDArray[np.int64],
 ) -> None:
     """One tick of franky-sim's tracked state components (``BaseRobot._post_step`` and its
     ``state`` property), in their order, into ``work`` at the offsets ``at`` (see

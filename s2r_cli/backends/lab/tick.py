@@ -59,8 +59,7 @@ from s2r_cli.backends.lab.state import (
     joint_torques,
     update_state,
 )
-
-F64 = np.ndarray
+from s2r_cli.geometry.arrays import F64
 
 _TCP_WINDOW_TICKS = 50  # keep reading a TCP socket this long after it was readable
 

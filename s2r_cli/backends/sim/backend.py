@@ -17,7 +17,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
 from s2r_cli.backends.sim.camera import SimCamera
 from s2r_cli.backends.sim.client import SimClient
 from s2r_cli.backends.sim.driver import SimDriver, check_joint_path
@@ -25,6 +24,7 @@ from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.backends.sim.scene import SimSceneParams
 from s2r_cli.backends.sim.world import SimWorld, SuccessFn
 from s2r_cli.errors import BackendError, choices
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.kinematics import READY_Q_RAD
 
 if TYPE_CHECKING:

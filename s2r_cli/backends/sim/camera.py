@@ -7,10 +7,10 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.backends.base import F64
 from s2r_cli.backends.sim.client import SimClient
 from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.backends.sim.scene import camera_matrices
+from s2r_cli.geometry.arrays import F64
 
 
 class SimCamera:

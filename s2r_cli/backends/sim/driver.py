@@ -22,11 +22,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from s2r_cli.backends.base import F64, RobotState, StateListener, WaypointHook
+from s2r_cli.backends.base import RobotState, StateListener, WaypointHook
 from s2r_cli.backends.sim.client import SimClient
 from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.backends.sim.scene import HAND_YAW_RAD
 from s2r_cli.errors import SafetyError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.kinematics import DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD, READY_Q_RAD
 from s2r_cli.geometry.pose import check_pose, interpolate
 

@@ -6,10 +6,10 @@ from collections.abc import Callable
 
 import numpy as np
 
-from s2r_cli.backends.base import F64
 from s2r_cli.backends.sim.client import SimClient
 from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.errors import BackendError, choices
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.pose import check_pose
 
 #: ``success_fn(task, initial_poses, final_poses) -> (success, one-line reason)``; the rule lives

@@ -14,7 +14,6 @@ import pytest
 
 from s2r_cli.backends.base import RobotState
 from s2r_cli.backends.sim.backend import SimBackend
-from s2r_cli.backends.sim.driver import check_joint_path
 from s2r_cli.backends.sim.scene import SimSceneParams
 from s2r_cli.errors import BackendError, ConfigError, SafetyError, UnreachableError
 from s2r_cli.geometry.arrays import F64
@@ -188,14 +187,16 @@ def test_move_joints_refuses_a_path_outside_the_limits_before_moving(sim: SimBac
     q_bad = np.array(READY_Q_RAD)
     q_bad[3] = -0.05  # FR3 q4 max is -0.1518
     path = np.stack([np.array(READY_Q_RAD) + 0.05, q_bad])
-    with pytest.raises(SafetyError, match=r"waypoint 1 joint 4"):
+    with pytest.raises(
+        SafetyError, match=r"^sim move_joints: waypoint 1: fr3_joint4 = -0.0500 rad outside"
+    ):
         sim.driver.move_joints(path)
     assert sim.driver.now_s() == 0.0
     np.testing.assert_allclose(sim.driver.state().q_rad, READY_Q_RAD, atol=1e-9)
     with pytest.raises(SafetyError, match="shape"):
-        check_joint_path(np.zeros((3, 6)))
+        sim.driver.move_joints(np.zeros((3, 6)))
     with pytest.raises(SafetyError, match="NaN"):
-        check_joint_path(np.full(7, np.nan))
+        sim.driver.move_joints(np.full(7, np.nan))
 
 
 def test_listener_samples_at_the_control_rate_with_increasing_stamps(sim: SimBackend) -> None:

@@ -22,7 +22,7 @@ from s2r_cli.errors import SafetyError
 from s2r_cli.execution.safety import check_action_steps, check_poses_in_workspace, check_speed
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import TargetChunk, chain_open_loop
-from s2r_cli.geometry.kinematics import FR3Kinematics
+from s2r_cli.geometry.kinematics import FR3Kinematics, check_joint_limits
 from s2r_cli.geometry.pose import check_pose, interpolate_unchecked
 
 #: Largest joint change between two consecutive interpolated poses before we call it an IK jump.
@@ -105,9 +105,7 @@ class Executor:
                 raise SafetyError(
                     f"action {idx}: IK jumps {jumps:.2f} rad between waypoints (> {MAX_JOINT_JUMP_RAD})"
                 )
-            margin = self.safety.joint_margin_rad
-            if not all(self.kin.within_limits(qi, margin) for qi in q_path):
-                raise SafetyError(f"action {idx}: joints within {margin} rad of the FR3 limits")
+            check_joint_limits(q_path, f"action {idx}", self.safety.joint_margin_rad)
             want_closed = bool(g >= 0.5)
             actions.append(
                 ActionPlan(idx, T_goal.copy(), want_closed, want_closed != closed, path, q_path)

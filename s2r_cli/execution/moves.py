@@ -7,11 +7,10 @@ import math
 import numpy as np
 
 from s2r_cli.backends.base import RobotDriver
-from s2r_cli.errors import SafetyError
 from s2r_cli.execution.executor import Executor
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import TargetChunk
-from s2r_cli.geometry.kinematics import FR3Kinematics
+from s2r_cli.geometry.kinematics import FR3Kinematics, check_joint_limits
 from s2r_cli.geometry.pose import interpolate_path
 
 #: Joint-space step of :func:`move_to_joints`, rad.
@@ -22,9 +21,7 @@ def move_to_joints(
     driver: RobotDriver, kin: FR3Kinematics, q_goal_rad: F64, margin_rad: float = 0.0
 ) -> None:
     """Joint-space straight line from the measured configuration to ``q_goal_rad``."""
-    q_goal = np.asarray(q_goal_rad, dtype=np.float64)
-    if not kin.within_limits(q_goal, margin_rad):
-        raise SafetyError(f"joint goal {np.round(q_goal, 4).tolist()} is outside the FR3 limits")
+    q_goal = check_joint_limits(q_goal_rad, "joint goal", margin_rad)[0]
     q0 = driver.state().q_rad
     n = max(1, math.ceil(float(np.max(np.abs(q_goal - q0))) / JOINT_STEP_RAD))
     s = np.arange(1, n + 1)[:, None] / n

@@ -31,15 +31,14 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
-from s2r_cli.errors import BackendError, PoseError, UnreachableError
+from s2r_cli.errors import BackendError, PoseError, SafetyError, UnreachableError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.pose import check_pose, matrix_to_quat, quat_to_matrix
 
-Array = NDArray[np.float64]
 
-
-def _frozen(values: list[float]) -> Array:
+def _frozen(values: list[float]) -> F64:
     arr = np.array(values, dtype=np.float64)
     arr.flags.writeable = False
     return arr
@@ -51,6 +50,8 @@ READY_Q_RAD = _frozen([0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 
 Q_MIN_RAD = _frozen([-2.7437, -1.7837, -2.9007, -3.0421, -2.8065, 0.5445, -3.0159])
 Q_MAX_RAD = _frozen([2.7437, 1.7837, 2.9007, -0.1518, 2.8065, 4.5169, 3.0159])
 DQ_MAX_RAD_S = _frozen([2.62, 2.62, 2.62, 2.62, 5.26, 4.18, 5.26])
+#: How far a driver lets a joint target pass the limits (the float noise of IK) before refusing.
+LIMIT_SLACK_RAD = 1e-6
 
 JOINT_NAMES = tuple(f"fr3_joint{i}" for i in range(1, 8))
 FLANGE_FRAME = "fr3_link8"
@@ -82,7 +83,7 @@ def fr3_urdf_path() -> Path:
     )
 
 
-def _as_q(q_rad: ArrayLike, what: str) -> Array:
+def _as_q(q_rad: ArrayLike, what: str) -> F64:
     q = np.asarray(q_rad, dtype=np.float64)
     if q.shape != (7,):
         raise PoseError(f"{what}: expected 7 joint angles in rad, got shape {q.shape}")
@@ -106,7 +107,31 @@ def in_limits_violation(q_rad: ArrayLike, margin_rad: float = 0.0) -> str | None
     return None
 
 
-def _fmt_pose(T: Array) -> str:
+def check_joint_limits(q_rad: ArrayLike, where: str, margin_rad: float = -LIMIT_SLACK_RAD) -> F64:
+    """The one joint-limit check of every joint target (the executor's plan, each driver's
+    ``move_joints``): ``q_rad``, one configuration ``(7,)`` or a path ``(N, 7)``, as an
+    ``(N, 7)`` array if it is finite and within the FR3 limits shrunk by ``margin_rad`` (the
+    default, negative, tolerates :data:`LIMIT_SLACK_RAD`), else :class:`SafetyError` in one line
+    naming the waypoint, joint, value and limit (:func:`in_limits_violation`), e.g.
+    ``sim move_joints: waypoint 1: fr3_joint4 = -0.0500 rad outside [-3.0421, -0.1518] rad;
+    nothing moved``."""
+    q = np.asarray(q_rad, dtype=np.float64)
+    path = q[None, :] if q.ndim == 1 else q
+    if path.ndim != 2 or path.shape[1] != 7 or len(path) == 0:
+        raise SafetyError(f"{where}: expected shape (7,) or (N, 7) with N >= 1, got {q.shape}")
+    if not np.all(np.isfinite(path)):
+        raise SafetyError(f"{where}: joint angles contain NaN or inf; nothing moved")
+    bad = (path < Q_MIN_RAD + margin_rad) | (path > Q_MAX_RAD - margin_rad)
+    if bad.any():
+        i = int(np.argwhere(bad)[0, 0])
+        at = f"waypoint {i}: " if q.ndim == 2 else ""
+        less = f" (the FR3 limits less a {margin_rad} rad margin)" if margin_rad > 0 else ""
+        violation = in_limits_violation(path[i], margin_rad)
+        raise SafetyError(f"{where}: {at}{violation}{less}; nothing moved")
+    return path
+
+
+def _fmt_pose(T: F64) -> str:
     p = ", ".join(f"{v:.4f}" for v in T[:3])
     q = ", ".join(f"{v:.4f}" for v in T[3:])
     return f"(xyz {p} m, quat xyzw {q})"
@@ -152,11 +177,11 @@ class FR3Kinematics:
         self._eye6 = np.eye(6)
 
     # ------------------------------------------------------------------ forward kinematics
-    def _placement(self, q: Array) -> pin.SE3:
+    def _placement(self, q: F64) -> pin.SE3:
         pin.forwardKinematics(self.model, self.data, q)
         return pin.updateFramePlacement(self.model, self.data, self._fid)
 
-    def fk(self, q_rad: ArrayLike) -> Array:
+    def fk(self, q_rad: ArrayLike) -> F64:
         """``T_base_tcp`` ``(7,)`` for joint angles ``(7,)``, or ``(N, 7)`` poses for ``(N, 7)`` angles."""
         q = np.asarray(q_rad, dtype=np.float64)
         if q.ndim == 2:
@@ -164,7 +189,7 @@ class FR3Kinematics:
         M = self._placement(_as_q(q, "fk q_rad"))
         return np.concatenate([M.translation, matrix_to_quat(M.rotation)])
 
-    def jacobian(self, q_rad: ArrayLike) -> Array:
+    def jacobian(self, q_rad: ArrayLike) -> F64:
         """6x7 TCP Jacobian in the base frame (LOCAL_WORLD_ALIGNED): rows vx, vy, vz, wx, wy, wz."""
         q = _as_q(q_rad, "jacobian q_rad")
         J = pin.computeFrameJacobian(self.model, self.data, q, self._fid, pin.LOCAL_WORLD_ALIGNED)
@@ -176,8 +201,8 @@ class FR3Kinematics:
 
     # ------------------------------------------------------------------ inverse kinematics
     def _solve(
-        self, q0: Array, p_t: Array, R_t: Array, tol_m: float, tol_rad: float, max_iter: int
-    ) -> tuple[Array, float, float]:
+        self, q0: F64, p_t: F64, R_t: F64, tol_m: float, tol_rad: float, max_iter: int
+    ) -> tuple[F64, float, float]:
         """One damped-least-squares run from ``q0`` (inside the limits). Returns (q, err_m, err_rad)."""
         model, data, fid = self.model, self.data, self._fid
         q_min, q_max, eye6 = self._q_min, self._q_max, self._eye6
@@ -220,13 +245,13 @@ class FR3Kinematics:
 
     def _ik(
         self,
-        target: Array,
-        seed: Array,
+        target: F64,
+        seed: F64,
         tol_m: float,
         tol_rad: float,
         max_iter: int,
         restarts: int,
-    ) -> Array:
+    ) -> F64:
         p_t = target[:3]
         R_t = quat_to_matrix(target[3:])
         start = np.clip(seed, self._q_min, self._q_max)
@@ -261,7 +286,7 @@ class FR3Kinematics:
         tol_rad: float = 1e-3,
         max_iter: int = 100,
         restarts: int = 12,
-    ) -> Array:
+    ) -> F64:
         """Joint angles ``(7,)`` within the FR3 limits whose TCP is ``T_base_tcp`` to within
         ``tol_m`` / ``tol_rad``, found from ``q_seed_rad`` (clamped into the limits first).
 
@@ -287,7 +312,7 @@ class FR3Kinematics:
         max_iter: int = 100,
         restarts: int = 12,
         max_joint_step_rad: float | None = None,
-    ) -> Array:
+    ) -> F64:
         """Joint angles ``(N, 7)`` for an ``(N, 7)`` pose path, each solve warm-started from the
         previous solution (the first from ``q_seed_rad``).
 

@@ -11,17 +11,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from s2r_cli.errors import PoseError
-
-Array = NDArray[np.float64]
+from s2r_cli.geometry.arrays import F64
 
 #: A quaternion whose norm differs from 1 by more than this is refused where unit input is required.
 UNIT_TOLERANCE = 1e-3
 
 
-def _finite(a: ArrayLike, what: str, shape_tail: tuple[int, ...]) -> Array:
+def _finite(a: ArrayLike, what: str, shape_tail: tuple[int, ...]) -> F64:
     arr = np.asarray(a, dtype=np.float64)
     if arr.shape[-len(shape_tail) :] != shape_tail:
         raise PoseError(
@@ -32,7 +31,7 @@ def _finite(a: ArrayLike, what: str, shape_tail: tuple[int, ...]) -> Array:
     return arr
 
 
-def normalize_quat(q: ArrayLike, what: str = "quaternion") -> Array:
+def normalize_quat(q: ArrayLike, what: str = "quaternion") -> F64:
     """Unit quaternion(s) ``(..., 4)``, sign chosen with ``w >= 0``; refuses zero or non-finite input."""
     arr = _finite(q, what, (4,))
     norm = np.linalg.norm(arr, axis=-1, keepdims=True)
@@ -42,7 +41,7 @@ def normalize_quat(q: ArrayLike, what: str = "quaternion") -> Array:
     return np.where(out[..., 3:4] < 0.0, -out, out)
 
 
-def check_unit_quat(q: ArrayLike, what: str = "quaternion", tol: float = UNIT_TOLERANCE) -> Array:
+def check_unit_quat(q: ArrayLike, what: str = "quaternion", tol: float = UNIT_TOLERANCE) -> F64:
     """Return ``q`` normalised if its norm is within ``tol`` of 1, else raise :class:`PoseError`."""
     arr = _finite(q, what, (4,))
     norm = np.linalg.norm(arr, axis=-1)
@@ -52,7 +51,7 @@ def check_unit_quat(q: ArrayLike, what: str = "quaternion", tol: float = UNIT_TO
     return normalize_quat(arr, what)
 
 
-def check_pose(pose: ArrayLike, what: str = "pose") -> Array:
+def check_pose(pose: ArrayLike, what: str = "pose") -> F64:
     """Validate a pose 7-vector (or ``(N, 7)`` array): finite, unit quaternion. Returns it normalised."""
     arr = _finite(pose, what, (7,))
     out = arr.copy()
@@ -60,7 +59,7 @@ def check_pose(pose: ArrayLike, what: str = "pose") -> Array:
     return out
 
 
-def quat_mul(q1: ArrayLike, q2: ArrayLike) -> Array:
+def quat_mul(q1: ArrayLike, q2: ArrayLike) -> F64:
     """Hamilton product ``q1 * q2`` (apply ``q2`` first, then ``q1``), ``(x, y, z, w)`` order."""
     a = np.asarray(q1, dtype=np.float64)
     b = np.asarray(q2, dtype=np.float64)
@@ -77,14 +76,14 @@ def quat_mul(q1: ArrayLike, q2: ArrayLike) -> Array:
     )
 
 
-def quat_conj(q: ArrayLike) -> Array:
+def quat_conj(q: ArrayLike) -> F64:
     """Conjugate (the inverse of a unit quaternion)."""
     arr = np.asarray(q, dtype=np.float64).copy()
     arr[..., :3] *= -1.0
     return arr
 
 
-def quat_rotate(q: ArrayLike, v: ArrayLike) -> Array:
+def quat_rotate(q: ArrayLike, v: ArrayLike) -> F64:
     """Rotate vector(s) ``v`` ``(..., 3)`` by unit quaternion(s) ``q``."""
     qa = np.asarray(q, dtype=np.float64)
     va = np.asarray(v, dtype=np.float64)
@@ -94,13 +93,13 @@ def quat_rotate(q: ArrayLike, v: ArrayLike) -> Array:
     return va + w * t + np.cross(u, t)
 
 
-def quat_angle(q1: ArrayLike, q2: ArrayLike) -> Array:
+def quat_angle(q1: ArrayLike, q2: ArrayLike) -> F64:
     """Rotation angle in radians between two unit quaternions, in ``[0, pi]``."""
     d = np.abs(np.sum(np.asarray(q1) * np.asarray(q2), axis=-1))
     return 2.0 * np.arccos(np.clip(d, -1.0, 1.0))
 
 
-def quat_to_matrix(q: ArrayLike) -> Array:
+def quat_to_matrix(q: ArrayLike) -> F64:
     """3x3 rotation matrix of a unit quaternion ``(x, y, z, w)``."""
     x, y, z, w = np.asarray(q, dtype=np.float64)
     return np.array(
@@ -112,7 +111,7 @@ def quat_to_matrix(q: ArrayLike) -> Array:
     )
 
 
-def matrix_to_quat(R: ArrayLike) -> Array:
+def matrix_to_quat(R: ArrayLike) -> F64:
     """Unit quaternion ``(x, y, z, w)`` of a rotation matrix (Shepperd's method)."""
     m = np.asarray(R, dtype=np.float64)
     tr = m[0, 0] + m[1, 1] + m[2, 2]
@@ -131,14 +130,14 @@ def matrix_to_quat(R: ArrayLike) -> Array:
     return normalize_quat(q)
 
 
-def quat_from_axis_angle(axis: ArrayLike, angle_rad: float) -> Array:
+def quat_from_axis_angle(axis: ArrayLike, angle_rad: float) -> F64:
     """Unit quaternion rotating by ``angle_rad`` about ``axis`` (need not be unit)."""
     ax = np.asarray(axis, dtype=np.float64)
     ax = ax / np.linalg.norm(ax)
     return np.concatenate([ax * math.sin(angle_rad / 2.0), [math.cos(angle_rad / 2.0)]])
 
 
-def slerp(q0: ArrayLike, q1: ArrayLike, s: float | ArrayLike) -> Array:
+def slerp(q0: ArrayLike, q1: ArrayLike, s: float | ArrayLike) -> F64:
     """Spherical linear interpolation from ``q0`` (``s=0``) to ``q1`` (``s=1``) along the short arc."""
     a = normalize_quat(q0)
     b = normalize_quat(q1)
@@ -154,7 +153,7 @@ def slerp(q0: ArrayLike, q1: ArrayLike, s: float | ArrayLike) -> Array:
     return normalize_quat(out)
 
 
-def compose(T_a_b: ArrayLike, T_b_c: ArrayLike) -> Array:
+def compose(T_a_b: ArrayLike, T_b_c: ArrayLike) -> F64:
     """``T_a_c = T_a_b * T_b_c``."""
     ab = check_pose(T_a_b, "T_a_b")
     bc = check_pose(T_b_c, "T_b_c")
@@ -163,7 +162,7 @@ def compose(T_a_b: ArrayLike, T_b_c: ArrayLike) -> Array:
     return np.concatenate([p, q], axis=-1)
 
 
-def inverse(T_a_b: ArrayLike) -> Array:
+def inverse(T_a_b: ArrayLike) -> F64:
     """``T_b_a``, the inverse of ``T_a_b``."""
     ab = check_pose(T_a_b, "T_a_b")
     qi = quat_conj(ab[..., 3:])
@@ -171,7 +170,7 @@ def inverse(T_a_b: ArrayLike) -> Array:
     return np.concatenate([p, normalize_quat(qi)], axis=-1)
 
 
-def apply_delta(T_base_prev: ArrayLike, delta7: ArrayLike) -> Array:
+def apply_delta(T_base_prev: ArrayLike, delta7: ArrayLike) -> F64:
     """Apply an action delta ``(dx, dy, dz, dqx, dqy, dqz, dqw)`` in the base frame.
 
     ``p_next = p_prev + dp`` and ``q_next = dq * q_prev`` (rotation applied in the base frame), the
@@ -183,7 +182,7 @@ def apply_delta(T_base_prev: ArrayLike, delta7: ArrayLike) -> Array:
     return apply_delta_unchecked(prev, d)
 
 
-def apply_delta_unchecked(prev: Array, d: Array) -> Array:
+def apply_delta_unchecked(prev: F64, d: F64) -> F64:
     """:func:`apply_delta` for inputs already validated (hot loops)."""
     q = quat_mul(d[..., 3:], prev[..., 3:])
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
@@ -191,7 +190,7 @@ def apply_delta_unchecked(prev: Array, d: Array) -> Array:
     return np.concatenate([prev[..., :3] + d[..., :3], q], axis=-1)
 
 
-def delta(T_base_prev: ArrayLike, T_base_next: ArrayLike) -> Array:
+def delta(T_base_prev: ArrayLike, T_base_next: ArrayLike) -> F64:
     """The action delta taking ``T_base_prev`` to ``T_base_next`` (inverse of :func:`apply_delta`)."""
     prev = check_pose(T_base_prev, "pose")
     nxt = check_pose(T_base_next, "pose")
@@ -202,7 +201,7 @@ def delta(T_base_prev: ArrayLike, T_base_next: ArrayLike) -> Array:
 
 def interpolate(
     T_base_a: ArrayLike, T_base_b: ArrayLike, max_step_m: float, max_step_rad: float = 0.1
-) -> Array:
+) -> F64:
     """Poses from ``a`` (excluded) to ``b`` (included), no step longer than ``max_step_m`` metres
     in position nor ``max_step_rad`` in orientation. Position is linear, orientation slerped.
 
@@ -217,7 +216,7 @@ def interpolate(
     return interpolate_unchecked(a, b, max_step_m, max_step_rad)
 
 
-def interpolate_unchecked(a: Array, b: Array, max_step_m: float, max_step_rad: float) -> Array:
+def interpolate_unchecked(a: F64, b: F64, max_step_m: float, max_step_rad: float) -> F64:
     """:func:`interpolate` for validated unit-quaternion poses (hot loops)."""
     dist_m = math.sqrt(float(np.dot(b[:3] - a[:3], b[:3] - a[:3])))
     dot = abs(float(np.dot(a[3:], b[3:])))
@@ -231,7 +230,7 @@ def interpolate_unchecked(a: Array, b: Array, max_step_m: float, max_step_rad: f
     return np.concatenate([p, q], axis=-1)
 
 
-def interpolate_path(path: ArrayLike, max_step_m: float, max_step_rad: float = 0.1) -> Array:
+def interpolate_path(path: ArrayLike, max_step_m: float, max_step_rad: float = 0.1) -> F64:
     """Densify an ``(N, 7)`` path so no step exceeds the limits; keeps every original pose."""
     arr = check_pose(path, "path")
     if arr.ndim != 2 or len(arr) == 0:

@@ -52,7 +52,7 @@ from s2r_cli.backends.franky.waypoint_timing import (
 from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.errors import BackendError
 from s2r_cli.geometry.arrays import F64
-from s2r_cli.geometry.kinematics import FR3Kinematics
+from s2r_cli.geometry.kinematics import FR3Kinematics, check_joint_limits
 from s2r_cli.geometry.pose import check_pose, quat_angle, quat_rotate
 
 
@@ -183,12 +183,9 @@ class FrankyDriver:
         listener: StateListener | None = None,
         on_waypoint: WaypointHook | None = None,
     ) -> None:
+        # the FR3 limits first, before the robot is touched (this driver moves a real FR3)
+        path = check_joint_limits(q_path_rad, f"{self.name} move_joints")
         self._check_open()
-        path = np.asarray(q_path_rad, dtype=np.float64)
-        if path.ndim != 2 or path.shape[1] != 7 or len(path) == 0 or not np.all(np.isfinite(path)):
-            raise BackendError(
-                f"move_joints: expected a finite (N, 7) joint path, got shape {path.shape}"
-            )
         f, c = self._franky, self.config
         Q = np.vstack([self._commanded_q()[None], path])
         if c.blend:

@@ -19,13 +19,13 @@ import numpy as np
 
 from s2r_cli.backends.sim.camera import SimCamera
 from s2r_cli.backends.sim.client import SimClient
-from s2r_cli.backends.sim.driver import SimDriver, check_joint_path
+from s2r_cli.backends.sim.driver import SimDriver
 from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.backends.sim.scene import SimSceneParams
 from s2r_cli.backends.sim.world import SimWorld, SuccessFn
 from s2r_cli.errors import BackendError, choices
 from s2r_cli.geometry.arrays import F64
-from s2r_cli.geometry.kinematics import READY_Q_RAD
+from s2r_cli.geometry.kinematics import READY_Q_RAD, check_joint_limits
 
 if TYPE_CHECKING:
     from s2r_cli.geometry.kinematics import FR3Kinematics
@@ -70,7 +70,7 @@ class SimBackend:
         (default ready pose) at rest, holding it, the gripper open (or closed), cubes at
         ``object_poses`` (the others parked), the clock at 0. No URDF is reloaded."""
         self._sim.require()
-        q0 = check_joint_path(
+        q0 = check_joint_limits(
             READY_Q_RAD if initial_q_rad is None else initial_q_rad, "sim reset initial_q_rad"
         )[0]
         poses = dict(object_poses or {})

@@ -26,16 +26,12 @@ from s2r_cli.backends.base import RobotState, StateListener, WaypointHook
 from s2r_cli.backends.sim.client import SimClient
 from s2r_cli.backends.sim.quiet_pybullet import p
 from s2r_cli.backends.sim.scene import HAND_YAW_RAD
-from s2r_cli.errors import SafetyError
 from s2r_cli.geometry.arrays import F64
-from s2r_cli.geometry.kinematics import DQ_MAX_RAD_S, Q_MAX_RAD, Q_MIN_RAD, READY_Q_RAD
+from s2r_cli.geometry.kinematics import DQ_MAX_RAD_S, READY_Q_RAD, check_joint_limits
 from s2r_cli.geometry.pose import check_pose, interpolate
 
 if TYPE_CHECKING:
     from s2r_cli.geometry.kinematics import FR3Kinematics
-
-#: Joint values may exceed the FR3 limits by this much (float noise of IK) before being refused.
-LIMIT_SLACK_RAD = 1e-6
 
 
 @dataclass(frozen=True)
@@ -67,26 +63,6 @@ def _tcp_from_hand(
     zy = 2.0 * (y * z - w * x)
     zz = 1.0 - 2.0 * (x * x + y * y)
     return [pos[0] + offset_m * zx, pos[1] + offset_m * zy, pos[2] + offset_m * zz, x, y, z, w]
-
-
-def check_joint_path(q_path_rad: object, what: str = "joint path") -> F64:
-    """An ``(N, 7)`` finite array within the FR3 limits, else :class:`SafetyError` naming the
-    waypoint and joint (checked before anything moves)."""
-    q = np.asarray(q_path_rad, dtype=np.float64)
-    if q.ndim == 1:
-        q = q[None, :]
-    if q.ndim != 2 or q.shape[1] != 7 or len(q) == 0:
-        raise SafetyError(f"{what}: expected shape (N, 7) with N >= 1, got {q.shape}")
-    if not np.all(np.isfinite(q)):
-        raise SafetyError(f"{what}: contains NaN or inf")
-    bad = (q < Q_MIN_RAD - LIMIT_SLACK_RAD) | (q > Q_MAX_RAD + LIMIT_SLACK_RAD)
-    if bad.any():
-        i, j = (int(v) for v in np.argwhere(bad)[0])
-        raise SafetyError(
-            f"{what}: waypoint {i} joint {j + 1} = {q[i, j]:.4f} rad outside the FR3 limits "
-            f"[{Q_MIN_RAD[j]:.4f}, {Q_MAX_RAD[j]:.4f}]; nothing moved"
-        )
-    return q
 
 
 class SimDriver:
@@ -231,7 +207,7 @@ class SimDriver:
     ) -> None:
         """Drive through each waypoint of ``(N, 7)`` in turn (see ``SimSceneParams``)."""
         self._sim.require()
-        path = check_joint_path(q_path_rad, "sim move_joints")
+        path = check_joint_limits(q_path_rad, "sim move_joints")
         prm = self._sim.params
         self._stop = False
         sim, cid, robot, joints, n = self._sim, self._sim.cid, self._robot, self._all, self._n

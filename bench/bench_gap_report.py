@@ -12,11 +12,14 @@ Run: ``.venv/bin/python bench/bench_gap_report.py [--pairs 200] [--rate-hz 125] 
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # gap_synthetic
 
 
 def main() -> None:
@@ -31,8 +34,9 @@ def main() -> None:
     args = ap.parse_args()
 
     t0 = time.perf_counter()
+    from gap_synthetic import synthetic_pairs  # the gap-report tests' synthetic pairs
+
     from s2r_cli.gap import GapConfig, compute_gap_report
-    from s2r_cli.gap.synthetic import synthetic_pairs
     from s2r_cli.gap.writers import write_report
     from s2r_cli.metrics import resample_by_arc_length
     from s2r_cli.metrics.deviation import project_unchecked

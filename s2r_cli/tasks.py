@@ -49,11 +49,18 @@ ALL_TASKS: tuple[Task, ...] = tuple(Task(d, c) for d in ("left", "right") for c 
 TASK_NAMES: tuple[str, ...] = tuple(t.name for t in ALL_TASKS)
 
 
+def find_task(name: str) -> Task | None:
+    """The task named ``name``, ``None`` for a name that is none of :data:`TASK_NAMES` (a task
+    name read from a session or an expert set: the readers decide what an unknown one means)."""
+    return next((task for task in ALL_TASKS if task.name == name), None)
+
+
 def task_by_name(name: str) -> Task:
-    for task in ALL_TASKS:
-        if task.name == name:
-            return task
-    raise InputError(f"unknown task {name!r}; valid tasks: {choices((*TASK_NAMES, 'all'))}")
+    """The task named ``name``, else :class:`InputError` listing the valid names."""
+    task = find_task(name)
+    if task is None:
+        raise InputError(f"unknown task {name!r}; valid tasks: {choices((*TASK_NAMES, 'all'))}")
+    return task
 
 
 def parse_tasks(spec: str) -> tuple[Task, ...]:

@@ -2,10 +2,10 @@ import math
 
 import numpy as np
 import pytest
+from gap_synthetic import follow, push_targets, synthetic_pairs
 
 from s2r_cli.errors import ConfigError, InputError, S2RError
 from s2r_cli.gap import ExcludedEpisode, GapConfig, PairInput, compute_gap_report
-from s2r_cli.gap.synthetic import follow, push_targets, synthetic_pairs
 from s2r_cli.metrics import discrete_frechet, project_onto_polyline, resample_by_arc_length
 
 QUAT = np.array([1.0, 0.0, 0.0, 0.0])

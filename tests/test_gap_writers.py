@@ -2,11 +2,11 @@ import json
 
 import pandas as pd
 import pytest
+from gap_synthetic import synthetic_pairs
 from rich.console import Console
 
 from s2r_cli.gap import ExcludedEpisode, GapConfig, compute_gap_report
 from s2r_cli.gap.render import render_extra_tables, render_table
-from s2r_cli.gap.synthetic import synthetic_pairs
 from s2r_cli.gap.writers import write_report
 
 PNG = b"\x89PNG\r\n\x1a\n"

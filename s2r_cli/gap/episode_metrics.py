@@ -22,9 +22,7 @@ from s2r_cli.metrics import PHASES, Phase, resample_by_arc_length, split_by_z
 from s2r_cli.metrics.deviation import project_unchecked
 from s2r_cli.metrics.frechet import frechet_unchecked
 from s2r_cli.metrics.resample import arc_length
-
-#: Unit vector of the push per direction word in the task name (``push_left_red``).
-_PUSH_DIRECTIONS = {"left": np.array([0.0, 1.0, 0.0]), "right": np.array([0.0, -1.0, 0.0])}
+from s2r_cli.tasks import find_task
 
 
 def _binned_mean(index: NDArray[np.int64], values: F64, n_bins: int) -> tuple[float | None, ...]:
@@ -43,8 +41,8 @@ def path_gap(
     """All metrics of one measured path ``(N, 3)`` against one reference path ``(M, 3)``."""
     ref_r = resample_by_arc_length(ref_xyz, config.spacing_m)
     meas_r = resample_by_arc_length(measured_xyz, config.spacing_m)
-    split_ref = split_by_z(ref_r, config.z_threshold_m)
-    split_meas = split_by_z(meas_r, config.z_threshold_m)
+    split_ref = split_by_z(ref_r, config.contact_z_m)
+    split_meas = split_by_z(meas_r, config.contact_z_m)
     # inputs validated once here; the kernels below take them as they are
     ref_xyz = np.ascontiguousarray(ref_xyz, dtype=np.float64)
     measured_xyz = np.ascontiguousarray(measured_xyz, dtype=np.float64)
@@ -81,13 +79,6 @@ def path_gap(
     )
 
 
-def _push_direction(task: str) -> F64 | None:
-    for word, direction in _PUSH_DIRECTIONS.items():
-        if f"_{word}_" in f"_{task}_":
-            return direction
-    return None
-
-
 def _t3(v: F64) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
@@ -97,7 +88,8 @@ def _object_gap(pair: PairInput) -> ObjectGap | None:
         return None
     sim, real = pair.object_final_sim, pair.object_final_real
     delta = real - sim
-    direction = _push_direction(pair.task)
+    task = find_task(pair.task)
+    direction = None if task is None else task.direction_vec
     disp = None
     if pair.object_init_sim is not None and pair.object_init_real is not None:
         disp = (real - pair.object_init_real) - (sim - pair.object_init_sim)

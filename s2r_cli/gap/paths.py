@@ -9,6 +9,7 @@ from numpy.typing import NDArray
 from s2r_cli.experts.episodes import ExpertEpisode
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.recording.reader import BagEpisode
+from s2r_cli.tasks import find_task
 
 
 def sim_target_path(ep: ExpertEpisode) -> tuple[F64, NDArray[np.int64]]:
@@ -30,11 +31,12 @@ def measured_path(bag: BagEpisode) -> tuple[F64, F64]:
 
 
 def target_object(task: str, object_names: tuple[str, ...]) -> int | None:
-    """Index of the pushed cube in ``object_names`` (``push_left_red`` -> ``red`` or ``red_cube``)."""
-    parts = task.split("_")
-    if len(parts) < 3:
+    """Index of the pushed cube in ``object_names`` (``push_left_red`` -> ``red`` or ``red_cube``),
+    ``None`` for a name that is no task of :mod:`s2r_cli.tasks` or a cube not in the scene."""
+    found = find_task(task)
+    if found is None:
         return None
-    color = parts[-1]
+    color = found.color
     for i, name in enumerate(object_names):
         if name == color:
             return i

@@ -1,4 +1,5 @@
-"""Synthetic push episodes as :class:`PairInput`, for tests, benchmarks and demos. Not data.
+"""Synthetic push episodes as :class:`~s2r_cli.gap.inputs.PairInput`, for the gap-report's
+tests and ``bench/bench_gap_report.py``. Not data.
 
 A sim target path shaped like the scripted expert's (ready pose -> above behind the cube ->
 down to pushing height -> push -> retract, 8 chunks of 8 targets) and a "measured" path that
@@ -12,9 +13,9 @@ from numpy.typing import NDArray
 
 from s2r_cli.gap.inputs import PairInput
 from s2r_cli.geometry.arrays import F64
+from s2r_cli.tasks import ALL_TASKS
 
 _QUAT = np.array([1.0, 0.0, 0.0, 0.0])  # TCP pointing down
-_TASKS = ("push_left_red", "push_left_blue", "push_right_red", "push_right_blue")
 
 
 def push_targets(
@@ -85,8 +86,8 @@ def synthetic_pairs(
     rng = np.random.default_rng(seed)
     pairs = []
     for i in range(n):
-        task = _TASKS[i % 4]
-        direction = 1.0 if "left" in task else -1.0
+        task = ALL_TASKS[i % len(ALL_TASKS)]
+        direction = float(task.direction_vec[1])  # +y: left
         cube = np.array([rng.uniform(0.4, 0.6), rng.uniform(-0.1, 0.1)])
         targets, chunk = push_targets(cube, direction)
         placement = float(abs(rng.normal(0.0, 0.01)))
@@ -110,8 +111,8 @@ def synthetic_pairs(
         pairs.append(
             PairInput(
                 episode_id=i,
-                task=task,
-                instruction=task.replace("_", " "),
+                task=task.name,
+                instruction=task.instruction,
                 sim_T_base_tcp=targets,
                 sim_chunk_index=chunk,
                 real_t_s=t,

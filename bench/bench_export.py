@@ -18,11 +18,15 @@ from __future__ import annotations
 import argparse
 import shutil
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+from sessions import mark_episode  # the tests' way of recording an episode's outcome
 
 from s2r_cli.backends.base import RobotState
 from s2r_cli.export import ExportConfig, export_lerobot
@@ -91,7 +95,9 @@ def make_session(folder: Path, n_episodes: int, n_actions: int, size: int, k: in
                         rec.record_chunk(t, chunks[i // k])
                     rec.record_target(t, np.array([0.4, 0, 0.2, 0, 1.0, 0, 0]), 0.0)
                     rec.record_image(t, image(e, i, size))
-        session.mark(e, "success", task=meta["task"], instruction=meta["instruction"], bag=bag)
+        mark_episode(
+            session, e, "success", task=meta["task"], instruction=meta["instruction"], bag=bag
+        )
 
 
 def make_expert_set(folder: Path, n_episodes: int, n_actions: int, size: int, k: int = 8) -> None:

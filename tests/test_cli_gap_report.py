@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sessions import mark_episode
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
@@ -99,7 +100,9 @@ def test_session_with_no_bags(expert_set: Path, tmp_path: Path) -> None:
     session = Session.create(
         path, kind="replay", experts=expert_set, backend="sim", executor="joint", config={}
     )
-    session.mark(0, "aborted", task="push_left_red", instruction="x", bag=None, reason="Ctrl-C")
+    mark_episode(
+        session, 0, "aborted", task="push_left_red", instruction="x", bag=None, reason="Ctrl-C"
+    )
     result = gap_report(expert_set, path, tmp_path / "report")
     assert error_line(result) == (
         f"error: {path}: session has no bags (1 episode(s), all aborted before recording)"

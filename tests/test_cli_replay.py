@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from rosbags.highlevel import AnyReader
+from sessions import mark_episode
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
@@ -269,7 +270,9 @@ def test_result_table_keeps_every_reason_whole_at_80_columns(expert_set, tmp_pat
     reasons = {0: "red cube pushed 13.9 cm left", 1: LONG_REASON}
     for i, reason in reasons.items():
         status = "success" if i == 0 else "aborted"
-        session.mark(i, status, task="push_left_red", instruction="x", bag=None, reason=reason)
+        mark_episode(
+            session, i, status, task="push_left_red", instruction="x", bag=None, reason=reason
+        )
 
     def fake_replay(*_args, **_kwargs):
         return ReplaySummary(out, tuple(session.entries.values()), ())

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from sessions import mark_episode
 
 from s2r_cli.errors import BagError, ExportError
 from s2r_cli.export import ExportConfig, ExportEpisode, export_lerobot, write_lerobot
@@ -483,7 +484,8 @@ def write_session(
                     rec.record_target(t, np.array([0.4, 0, 0.2, 0, 1.0, 0, 0]), actions[i, 7])
                 else:
                     rec.record_image(t, frame_image(e, i))
-        session.mark(
+        mark_episode(
+            session,
             e,
             status,  # type: ignore[arg-type]
             task=meta["task"],

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sessions import mark_episode
 
 from s2r_cli.backends.base import RobotState
 from s2r_cli.config import Config, load_config
@@ -82,7 +83,8 @@ def record_session(
         status = (statuses or {}).get(eid, "success")
         task = (task_override or {}).get(eid, ep.task)
         if status == "aborted":
-            session.mark(
+            mark_episode(
+                session,
                 eid,
                 "aborted",
                 task=task,
@@ -121,8 +123,16 @@ def record_session(
                     rec.on_state(RobotState(T0 + t, q.copy(), np.zeros(7), T, float(w)))
             for t, poses in zip(ep.t_s[::10], ep.object_poses[::10], strict=True):
                 rec.record_objects(T0 + t, dict(zip(ep.object_names, poses, strict=True)))
-        session.mark(eid, status, task=task, instruction=ep.instruction, bag=rec.result_path,
-                     reason=reason, placement_error_m=0.004 * (eid + 1))  # fmt: skip
+        mark_episode(
+            session,
+            eid,
+            status,
+            task=task,
+            instruction=ep.instruction,
+            bag=rec.result_path,
+            reason=reason,
+            placement_error_m=0.004 * (eid + 1),
+        )
     return path
 
 
@@ -192,7 +202,7 @@ def test_aborted_failed_and_unknown_episodes(experts, tmp_path):
     )
     # an episode id the expert set does not hold: listed, not compared, not counted
     s = Session.open(run)
-    s.mark(99, "success", task="push_left_red", instruction="x", bag=None)
+    mark_episode(s, 99, "success", task="push_left_red", instruction="x", bag=None)
     loaded = load_pairs(experts, run)
     assert [p.episode_id for p in loaded.pairs] == [0, 2]
     assert [p.success for p in loaded.pairs] == [True, False]

@@ -1,4 +1,4 @@
-"""Session folder + index: create, resume, mark, refuse another session, atomic and Ctrl-C-safe."""
+"""Session folder + index: create, resume, put, refuse another session, atomic and Ctrl-C-safe."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sessions import mark_episode
 
 from s2r_cli.errors import SessionError
 from s2r_cli.storage import atomic
@@ -36,7 +37,7 @@ def mark(s: Session, eid: int, status: str, **kw: object) -> EpisodeEntry:
         motion_s=10.0,
     )
     args.update(kw)
-    return s.mark(eid, status, **args)  # type: ignore[arg-type]
+    return mark_episode(s, eid, status, **args)
 
 
 @pytest.fixture
@@ -224,7 +225,7 @@ def test_ctrl_c_during_the_write_is_delivered_after_it(
 
 SIGINT_SCRIPT = """
 import sys
-from s2r_cli.storage.session import Session
+from s2r_cli.storage.session import EpisodeEntry, Session
 s = Session.create(sys.argv[1], kind="replay", experts=None, backend="lab", executor="ik",
                    config={"pad": "x" * 20000})
 print("ready", flush=True)
@@ -233,9 +234,9 @@ i = 0
 while True:
     try:
         while True:
-            s.mark(i % 500, "success" if i % 3 else "aborted", task="t" * 200,
-                   instruction="i" * 200, bag=s.bag_relpath(i % 500),
-                   calibration={"k": list(range(50))})
+            s.put(EpisodeEntry(episode_id=i % 500, status="success" if i % 3 else "aborted",
+                               task="t" * 200, instruction="i" * 200, bag=s.bag_relpath(i % 500),
+                               calibration={"k": list(range(50))}))
             i += 1
     except KeyboardInterrupt:
         if survive == 0:

@@ -350,40 +350,6 @@ class Session:
             self._write_locked()
         return stored
 
-    def mark(
-        self,
-        episode_id: int,
-        status: Status,
-        *,
-        task: str,
-        instruction: str,
-        bag: Path | str | None,
-        reason: str = "",
-        t_start_unix: float | None = None,
-        duration_s: float | None = None,
-        motion_s: float | None = None,
-        calibration: Mapping[str, Any] | None = None,
-        placement_error_m: float | None = None,
-        realtime: Mapping[str, Any] | None = None,
-    ) -> EpisodeEntry:
-        """Record the outcome of one episode: :meth:`put` of the entry these fields make."""
-        entry = EpisodeEntry.build(
-            f"{self.index_path}: episode {episode_id}",
-            episode_id=episode_id,
-            task=task,
-            instruction=instruction,
-            bag=None if bag is None else str(bag),
-            status=status,
-            reason=reason,
-            t_start_unix=t_start_unix,
-            duration_s=duration_s,
-            motion_s=motion_s,
-            calibration=calibration,
-            placement_error_m=placement_error_m,
-            realtime=realtime,
-        )
-        return self.put(entry)
-
     def _write(self) -> None:
         with self._lock:
             self._write_locked()

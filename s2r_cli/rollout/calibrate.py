@@ -18,7 +18,6 @@ from s2r_cli.backends.factory import Backend
 from s2r_cli.config import Config
 from s2r_cli.execution.executor import Executor
 from s2r_cli.execution.moves import move_tcp_through
-from s2r_cli.experts.episodes import ExpertEpisode
 from s2r_cli.geometry.arrays import F64
 
 StepFn = Callable[[str], None]
@@ -70,16 +69,6 @@ class PlacementTargets:
     object_names: tuple[str, ...]
     T_base_objects: F64  # (n_obj, 7)
     quat_xyzw: F64  # (4,)
-
-    @classmethod
-    def from_episode(cls, episode: ExpertEpisode) -> PlacementTargets:
-        """The objects of an expert episode where its simulation had them, pointed at with its
-        initial TCP orientation."""
-        return cls(
-            tuple(episode.object_names),
-            np.asarray(episode.init_object_poses, dtype=np.float64),
-            np.asarray(episode.init_T_base_tcp[3:], dtype=np.float64),
-        )
 
     @classmethod
     def from_poses(cls, T_base_objects: Mapping[str, F64], quat_xyzw: F64) -> PlacementTargets:

@@ -63,6 +63,10 @@ class PoseError(S2RError):
     """A pose or quaternion is not finite or not normalisable."""
 
 
+class MetricsError(S2RError):
+    """A metric (``s2r_cli.metrics``) was given an invalid curve, value list or parameter."""
+
+
 class SafetyError(S2RError):
     """A target violates the safety envelope; nothing was moved."""
 

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
+from s2r_cli import errors
 from s2r_cli.metrics import MetricsError, mean_ci, wilson_interval
 
 
@@ -33,6 +34,10 @@ def test_format_and_scale():
     assert ci.format(100) == f"{100 * ci.mean:.2f} ± {100 * ci.half_width:.2f}"
     cm = ci.scaled(100)
     assert cm.mean == pytest.approx(100 * ci.mean) and cm.low == pytest.approx(100 * ci.low)
+
+
+def test_metrics_error_is_one_of_the_errors():
+    assert MetricsError is errors.MetricsError and issubclass(MetricsError, errors.S2RError)
 
 
 def test_nan_refused():

@@ -5,6 +5,7 @@ function validates its input and raises :class:`MetricsError` (an :class:`~s2r_c
 with one line naming the argument; empty phases and undefined statistics are ``None``, never NaN.
 """
 
+from s2r_cli.errors import MetricsError  # defined with the other errors; exported here too
 from s2r_cli.metrics.deviation import (
     Projection,
     directed_mean_deviation,
@@ -16,7 +17,6 @@ from s2r_cli.metrics.frechet import discrete_frechet
 from s2r_cli.metrics.phases import PHASES, Phase, PhaseSplit, split_by_z
 from s2r_cli.metrics.resample import arc_length, resample_by_arc_length
 from s2r_cli.metrics.stats import MeanCI, Proportion, mean_ci, wilson_interval
-from s2r_cli.metrics.validate import MetricsError
 
 __all__ = [
     "PHASES",

@@ -16,8 +16,8 @@ from enum import StrEnum
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r_cli.errors import choices
-from s2r_cli.metrics.validate import MetricsError, as_curve
+from s2r_cli.errors import MetricsError, choices
+from s2r_cli.metrics.validate import as_curve
 
 
 class Phase(StrEnum):

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtri, stdtrit
 
-from s2r_cli.metrics.validate import MetricsError
+from s2r_cli.errors import MetricsError
 
 DEFAULT_CONFIDENCE = 0.95
 

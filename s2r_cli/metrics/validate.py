@@ -5,11 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r_cli.errors import S2RError
-
-
-class MetricsError(S2RError):
-    """A metric was given an invalid curve, value list or parameter."""
+from s2r_cli.errors import MetricsError
 
 
 def as_curve(points: ArrayLike, what: str, min_points: int = 1) -> NDArray[np.float64]:

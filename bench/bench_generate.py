@@ -25,7 +25,7 @@ from s2r_cli import __version__
 from s2r_cli.config import Config
 from s2r_cli.experts.episodes import episode_filename, save_episode
 from s2r_cli.experts.expert_set import episode_specs
-from s2r_cli.experts.generate import ExpertGenerator, generate_expert_set
+from s2r_cli.experts.generate import ExpertGenerator, GenerateRequest, generate_expert_set
 from s2r_cli.tasks import ALL_TASKS
 
 
@@ -82,7 +82,7 @@ def main() -> None:
     print(f"ratio generation / still scene:       {gen_s / bare_s:.2f}x")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        generate_expert_set(Path(tmp) / "x", cfg, ALL_TASKS, cli.n_per_task, 0, workers=2)
+        generate_expert_set(GenerateRequest(Path(tmp) / "x", cfg, ALL_TASKS, cli.n_per_task, 0, 2))
         two_s = time.perf_counter() - t0
     print(
         f"generate_expert_set, 2 workers:    {two_s:.2f} s  ({n / two_s:.2f} episodes/s, incl. process start)"

@@ -30,7 +30,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 from ray_head import start_head  # (sets Ray's loopback switch before ray is imported)
 
 from s2r_cli.config import Config
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.tasks import ALL_TASKS
 
 
@@ -42,9 +42,10 @@ def measure(engine: str, out: Path, n_per_task: int) -> float:
     """One engine's run, here; seconds."""
     head = start_head(num_cpus=2) if engine == "ray" else None
     try:
-        kw: dict[str, object] = {"workers": 2} if head is None else {"ray_address": head.address}
+        ray = None if head is None else head.address
+        request = GenerateRequest(out, Config(), ALL_TASKS, n_per_task, 0, workers=2, ray=ray)
         t0 = time.perf_counter()
-        generate_expert_set(out, Config(), ALL_TASKS, n_per_task, 0, **kw)  # type: ignore[arg-type]
+        generate_expert_set(request)
         return time.perf_counter() - t0
     finally:
         if head is not None:

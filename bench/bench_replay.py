@@ -21,7 +21,7 @@ from pathlib import Path
 from s2r_cli.backends.factory import open_backend
 from s2r_cli.config import Config
 from s2r_cli.experts.expert_set import load_expert_set
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.recording.writer import EpisodeRecorder
 from s2r_cli.rollout.runner import EpisodeRunner, episode_metadata
 from s2r_cli.tasks import ALL_TASKS
@@ -34,7 +34,7 @@ def main() -> None:
     cfg = Config()
     with tempfile.TemporaryDirectory() as tmp:
         experts = Path(tmp) / "experts"
-        generate_expert_set(experts, cfg, ALL_TASKS, max(1, (n + 3) // 4), seed=0)
+        generate_expert_set(GenerateRequest(experts, cfg, ALL_TASKS, max(1, (n + 3) // 4), seed=0))
         es = load_expert_set(experts)
         backend = open_backend("lab", cfg)
         rows = []

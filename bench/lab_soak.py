@@ -15,9 +15,9 @@ import shutil
 from pathlib import Path
 
 from s2r_cli.config import Config
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.gap import GapConfig, build_gap_report
-from s2r_cli.rollout.replay import replay_session
+from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.storage.session import Session
 from s2r_cli.tasks import ALL_TASKS
 
@@ -31,11 +31,11 @@ def main() -> None:
     args = ap.parse_args()
     experts = args.out / "experts"
     if not experts.exists():
-        generate_expert_set(experts, Config(), ALL_TASKS, 1, seed=11)
+        generate_expert_set(GenerateRequest(experts, Config(), ALL_TASKS, 1, seed=11))
     for k in range(args.rounds):
         run = args.out / f"round_{k}"
         shutil.rmtree(run, ignore_errors=True)
-        replay_session(experts, run, "lab", Config())
+        replay_session(ReplayRequest(experts, run, "lab", Config()))
         entries = Session.open(run).entries
         frechet = {}
         if any(e.bag for e in entries.values()):

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from s2r_cli.config import Config
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.tasks import ALL_TASKS
 
 # A job started in the background by a shell inherits SIGINT *ignored*, and so would every
@@ -99,7 +99,7 @@ def _lab_on_its_own_clock(request: pytest.FixtureRequest, monkeypatch: pytest.Mo
 def expert_set(tmp_path_factory) -> Path:
     """One expert per task (ids 0..3), no images."""
     out = tmp_path_factory.mktemp("experts") / "experts"
-    generate_expert_set(out, Config(), ALL_TASKS, 1, seed=0)
+    generate_expert_set(GenerateRequest(out, Config(), ALL_TASKS, 1, seed=0))
     return out
 
 
@@ -107,5 +107,5 @@ def expert_set(tmp_path_factory) -> Path:
 def expert_set_two(tmp_path_factory) -> Path:
     """Two experts per task (ids 0..7), no images: the replay acceptance set."""
     out = tmp_path_factory.mktemp("experts2") / "experts"
-    generate_expert_set(out, Config(), ALL_TASKS, 2, seed=0)
+    generate_expert_set(GenerateRequest(out, Config(), ALL_TASKS, 2, seed=0))
     return out

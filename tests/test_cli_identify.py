@@ -15,7 +15,7 @@ from s2r_cli.cli.app import app
 from s2r_cli.config import Config, load_config
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.cdr import typestore
-from s2r_cli.rollout.replay import replay_session
+from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.storage.session import Session
 
 runner = CliRunner()
@@ -40,7 +40,9 @@ def lab_session(expert_set_two, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("identify_lab") / "lab"
     cfg = Config.model_validate({"camera": {"width": 64, "height": 64}})
     for attempt in range(3):
-        replay_session(expert_set_two, out, "lab", cfg, episodes="0,1", resume=attempt > 0)
+        replay_session(
+            ReplayRequest(expert_set_two, out, "lab", cfg, episodes="0,1", resume=attempt > 0)
+        )
         if all(e.status == "success" for e in Session.open(out).entries.values()):
             break
     return out

@@ -75,11 +75,31 @@ def test_sim_replay_writes_valid_bags_and_resumes(expert_set, tmp_path):
     refused = replay(expert_set, out, "sim", "0-1")  # without --resume: one line, nothing run
     assert refused.exit_code == 1
     assert (
-        f"error: --out {out}: holds a session (replay, 2 episode(s)); pass --resume to continue "
-        "it, or choose another --out" in " ".join(refused.output.split())
+        f"error: --out {out}: folder is not empty; pass --resume to continue it or --overwrite "
+        "to replace it" in " ".join(refused.output.split())
     )
     again = replay(expert_set, out, "sim", "0-1", "--resume")
     assert again.exit_code == 0 and "2 skipped (already done)" in again.output
+    (out / "bags" / "stale.txt").write_text("left by something else")
+    both = replay(expert_set, out, "sim", "0", "--resume", "--overwrite")
+    assert both.exit_code == 1 and "--resume and --overwrite exclude each other" in both.output
+    replaced = replay(expert_set, out, "sim", "0", "--overwrite")  # a new session: only episode 0
+    assert replaced.exit_code == 0 and "0 skipped" in replaced.output, replaced.output
+    assert sorted(Session.open(out).entries) == [0]
+    assert sorted(p.name for p in (out / "bags").iterdir()) == ["episode_000000"]
+
+
+def test_overwrite_refuses_a_folder_that_is_not_a_session(expert_set, tmp_path):
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "notes.txt").write_text("not a session")
+    result = replay(expert_set, out, "sim", "0", "--overwrite")
+    assert result.exit_code == 1
+    assert (
+        f"--out {out}: refusing to --overwrite a folder that is not a session "
+        "(no session.json there)" in " ".join(result.output.split())
+    )
+    assert (out / "notes.txt").read_text() == "not a session"
 
 
 def test_dry_run_checks_the_envelope_and_moves_nothing(expert_set, tmp_path):
@@ -97,7 +117,7 @@ def test_dry_run_checks_the_envelope_and_moves_nothing(expert_set, tmp_path):
     [
         (["--episodes", "7-9"], "ids [7, 8, 9] not in the expert set"),
         (["--episodes", "a-b"], "--episodes 'a-b': expected 'all'"),
-        (["--backend", "moon"], "unknown backend 'moon'; valid backends: 'sim', 'lab' or 'fr3'"),
+        (["--backend", "moon"], "--backend 'moon': expected 'sim', 'lab' or 'fr3'"),
         (["--backend", "fr3", "--camera", "0"], "--backend fr3 needs --robot-ip"),
         (["--set", "safety.workspace_max_m=[0.75,0.45,0.3]"], "outside the workspace box"),
         (["--set", "safety.max_step_per_action_m=0.001"], "above safety.max_step_per_action_m"),
@@ -261,7 +281,7 @@ def test_result_table_keeps_every_reason_whole_at_80_columns(expert_set, tmp_pat
     """At 80 columns the reasons do not fit beside the figures: they are printed whole under
     the table (wrapped at word boundaries), never cut to a few characters."""
     import s2r_cli.cli.commands.replay as command
-    from s2r_cli.rollout.replay import ReplaySummary
+    from s2r_cli.rollout import ReplayResult
 
     out = tmp_path / "narrow"
     session = Session.create(
@@ -275,7 +295,8 @@ def test_result_table_keeps_every_reason_whole_at_80_columns(expert_set, tmp_pat
         )
 
     def fake_replay(*_args, **_kwargs):
-        return ReplaySummary(out, tuple(session.entries.values()), ())
+        entries = tuple(session.entries.values())
+        return ReplayResult(out, entries, (), entries=entries, counts=session.summary())
 
     monkeypatch.setattr(command, "replay_session", fake_replay)
     for columns in ("80", "200"):

@@ -18,8 +18,8 @@ import pytest
 
 from s2r_cli.config import Config, load_config
 from s2r_cli.errors import InputError, PolicyConnectionError, PolicyError, SessionError
-from s2r_cli.evaluate.engine import EvaluationRequest, evaluate_policy
-from s2r_cli.evaluate.report import EVALUATION_FILE, EvaluatedTrial
+from s2r_cli.evaluate.engine import EvaluateRequest, evaluate_policy
+from s2r_cli.evaluate.report import EVALUATION_FILE
 from s2r_cli.evaluate.trials import (
     ScenePlanner,
     plan_trials,
@@ -28,14 +28,15 @@ from s2r_cli.evaluate.trials import (
 )
 from s2r_cli.execution.executor import Executor
 from s2r_cli.experts.expert_set import load_expert_set
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.geometry.chunks import chain_open_loop
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.policy.base import EpisodeContext
 from s2r_cli.policy.server import PolicyServer
+from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.reader import asof_index, read_episode_bag
-from s2r_cli.rollout.replay import replay_session
+from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.storage.session import Session
 from s2r_cli.tasks import task_by_name
 
@@ -51,7 +52,7 @@ def cfg() -> Config:
 def experts(tmp_path_factory: pytest.TempPathFactory, cfg: Config) -> Path:
     """One expert episode of push_left_red (episode 0), generated in PyBullet."""
     out = tmp_path_factory.mktemp("experts") / "experts"
-    summary = generate_expert_set(out, cfg, (LEFT_RED,), 1, seed=0)
+    summary = generate_expert_set(GenerateRequest(out, cfg, (LEFT_RED,), 1, seed=0))
     assert [o.success for o in summary.outcomes] == [True]
     return out
 
@@ -64,15 +65,21 @@ def evaluate(
     trials: int,
     out: Path,
     seed: int = 0,
-    on_trial: Any = None,
+    progress: ProgressFn = no_progress,
     **fields: Any,
 ) -> Any:
     """:func:`evaluate_policy` of the request these fields make."""
-    request = EvaluationRequest(
-        policy=policy, backend=backend, config=cfg, out=out, tasks=tasks, trials=trials,
-        seed=seed, **fields,
-    )  # fmt: skip
-    return evaluate_policy(request, on_trial=on_trial)
+    request = EvaluateRequest(
+        policy=policy,
+        backend=backend,
+        config=cfg,
+        out=out,
+        tasks=tasks,
+        trials=trials,
+        seed=seed,
+        **fields,
+    )
+    return evaluate_policy(request, progress)
 
 
 def free_port() -> int:
@@ -190,13 +197,13 @@ def test_folder_that_is_not_a_policy(cfg: Config, tmp_path: Path) -> None:
 
 
 def test_other_bad_arguments(cfg: Config, tmp_path: Path) -> None:
-    with pytest.raises(InputError, match="--policy expert needs --experts"):
+    with pytest.raises(InputError, match="policy expert needs experts DIR"):
         evaluate("expert", "sim", cfg, "all", 1, tmp_path / "a")
     with pytest.raises(InputError, match="at least 1 trial"):
         evaluate("scripted", "sim", cfg, "all", 0, tmp_path / "a")
     with pytest.raises(InputError, match="unknown task 'push_up_red'"):
         evaluate("scripted", "sim", cfg, "push_up_red", 1, tmp_path / "a")
-    with pytest.raises(InputError, match="--backend 'mujoco'"):
+    with pytest.raises(InputError, match="backend 'mujoco': expected 'sim', 'lab' or 'fr3'"):
         evaluate("scripted", "mujoco", cfg, "all", 1, tmp_path / "a")
     short = FixedPolicy(moves(0.0, 4), chunk_size=4)
     with pytest.raises(PolicyError, match="chunks of 4 actions.*expert.k_actions=8"):
@@ -210,11 +217,11 @@ def test_other_bad_arguments(cfg: Config, tmp_path: Path) -> None:
 @pytest.fixture(scope="module")
 def scripted_run(
     cfg: Config, tmp_path_factory: pytest.TempPathFactory
-) -> tuple[Path, Any, list[EvaluatedTrial]]:
+) -> tuple[Path, Any, list[str]]:
     out = tmp_path_factory.mktemp("scripted") / "eval_scripted"
-    seen: list[EvaluatedTrial] = []
-    summary = evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 3, on_trial=seen.append)
-    return out, summary, seen
+    seen: list[Progress] = []
+    summary = evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 3, seen.append)
+    return out, summary, [p.outcome for p in seen if p.outcome is not None]
 
 
 @pytest.mark.slow
@@ -222,7 +229,7 @@ def test_scripted_policy_succeeds_on_sim_recorded_like_a_replay(
     cfg: Config, scripted_run: Any
 ) -> None:
     out, summary, seen = scripted_run
-    assert [r.status for r in seen] == ["success"], seen
+    assert seen == ["success"], seen  # the trial's outcome, reported as it finished
     (r,) = summary.results
     assert (
         r.stop == "success"
@@ -282,7 +289,9 @@ def test_evaluation_session_feeds_export_lerobot(scripted_run: Any, tmp_path: Pa
 
 @pytest.mark.slow
 def test_expert_policy_reproduces_the_replay(cfg: Config, experts: Path, tmp_path: Path) -> None:
-    replay = replay_session(experts, tmp_path / "replay", "sim", cfg, "0", calibrate=False)
+    replay = replay_session(
+        ReplayRequest(experts, tmp_path / "replay", "sim", cfg, "0", guide=False)
+    )
     assert [r.status for r in replay.results] == ["success"]
     summary = evaluate(
         "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts

@@ -14,9 +14,9 @@ from sessions import mark_episode
 from s2r_cli.backends.base import RobotState
 from s2r_cli.config import Config, load_config
 from s2r_cli.errors import InputError, S2RError, SessionError
-from s2r_cli.evaluate.engine import EvaluationRequest, evaluate_policy
+from s2r_cli.evaluate.engine import EvaluateRequest, evaluate_policy
 from s2r_cli.experts.expert_set import load_expert_set
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.gap import GapConfig, build_gap_report
 from s2r_cli.gap.pairs import (
     TARGET_TOLERANCE_M,
@@ -43,7 +43,7 @@ def experts(expert_set) -> Path:
 def other_experts(tmp_path_factory) -> Path:
     """Another expert set (another seed) whose episode 0 is also push_left_red."""
     out = tmp_path_factory.mktemp("gap_pairs_other") / "experts"
-    generate_expert_set(out, Config(), ALL_TASKS[:1], 1, seed=3)
+    generate_expert_set(GenerateRequest(out, Config(), ALL_TASKS[:1], 1, seed=3))
     return out
 
 
@@ -179,9 +179,11 @@ def test_report_with_sim_baseline_decomposes_the_gap(experts, lab_session, sim_s
         lab_session,
         sim_session,
         GapConfig(),
-        progress=lambda d, t, w: calls.append((d, t)),
+        progress=lambda p: calls.append((p.stage, p.done, p.total)),
     )
-    assert calls[-1] == (8, 8) and len(calls) == 8
+    loading = [(d, t) for s, d, t in calls if s == "loading episodes"]
+    comparing = [(d, t) for s, d, t in calls if s == "comparing episodes"]
+    assert loading == [(i, 4) for i in range(1, 5)] and comparing[-1] == (4, 4)
     assert r.n_pairs == 4 and r.decomposition is not None and r.decomposition.n_paired == 4
     # the 3 mm offset below 5 cm shows in the contact phase of the total, not of the baseline
     d = r.decomposition
@@ -309,9 +311,7 @@ def expert_eval(experts, tmp_path_factory) -> Path:
     """A real ``s2r evaluate --policy expert --backend sim`` of expert episode 0 (push_left_red)."""
     out = tmp_path_factory.mktemp("eval") / "eval_expert"
     summary = evaluate_policy(
-        EvaluationRequest(
-            "expert", "sim", load_config(), out, "push_left_red", 1, 0, experts=experts
-        )
+        EvaluateRequest("expert", "sim", load_config(), out, "push_left_red", 1, 0, experts=experts)
     )
     assert [(r.episode_id, r.status, r.stop) for r in summary.results] == [(0, "success", "budget")]
     return out

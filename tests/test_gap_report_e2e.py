@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from s2r_cli.config import Config
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.gap import GapConfig, build_gap_report, write_report
-from s2r_cli.rollout.replay import replay_session
+from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.tasks import ALL_TASKS
 
 pytestmark = pytest.mark.slow
@@ -18,14 +18,14 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def experts(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("e2e") / "experts"
-    generate_expert_set(out, Config(), ALL_TASKS[:2], 1, seed=11)
+    generate_expert_set(GenerateRequest(out, Config(), ALL_TASKS[:2], 1, seed=11))
     return out
 
 
 @pytest.fixture(scope="module")
 def sim_run(experts, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("e2e_sim") / "run"
-    replay_session(experts, out, "sim", Config(), calibrate=False)
+    replay_session(ReplayRequest(experts, out, "sim", Config(), guide=False))
     return out
 
 
@@ -45,7 +45,7 @@ def test_gap_report_on_a_sim_replay(experts, sim_run, tmp_path):
 
 def test_gap_report_on_a_lab_replay_with_sim_baseline(experts, sim_run, tmp_path):
     lab = tmp_path / "lab"
-    replay_session(experts, lab, "lab", Config(), episodes="0")
+    replay_session(ReplayRequest(experts, lab, "lab", Config(), episodes="0"))
     r = build_gap_report(experts, lab, sim_run, GapConfig())
     assert r.n_pairs == 1 and r.decomposition is not None and r.decomposition.n_paired == 1
     assert r.table.frechet.full.mean is not None and r.table.frechet.full.mean < 0.1

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from s2r_cli.config import Config, SimPhysicsConfig, config_from_dict
 from s2r_cli.errors import ConfigError, InputError
-from s2r_cli.experts.generate import generate_expert_set
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 from s2r_cli.identify.engine import IdentifyRequest, identify
 from s2r_cli.identify.episodes import MeasuredEpisode, load_measured
 from s2r_cli.identify.held_out import compare
@@ -22,7 +22,7 @@ from s2r_cli.identify.objective import episode_error
 from s2r_cli.identify.params import DEFAULT_KEYS, PARAMETERS, parse_space
 from s2r_cli.identify.replay import PhysicsReplayer
 from s2r_cli.identify.split import split_episodes
-from s2r_cli.rollout.replay import replay_session
+from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.tasks import ALL_TASKS
 
 #: the "real" world of these tests: PyBullet with other friction than the experts' simulator
@@ -130,9 +130,9 @@ def known_world(tmp_path_factory) -> tuple[Path, Path]:
     """Experts in default PyBullet; their replay in PyBullet with the TRUE friction."""
     root = tmp_path_factory.mktemp("identify")
     experts = root / "experts"
-    generate_expert_set(experts, Config(), ALL_TASKS[:2], 2, seed=0)
+    generate_expert_set(GenerateRequest(experts, Config(), ALL_TASKS[:2], 2, seed=0))
     real = Config.model_validate({"sim": {"physics": TRUE}, "camera": {"width": 64, "height": 64}})
-    replay_session(experts, root / "real", "sim", real, calibrate=False)
+    replay_session(ReplayRequest(experts, root / "real", "sim", real, guide=False))
     return experts, root / "real"
 
 

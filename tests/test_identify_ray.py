@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
 from s2r_cli.config import Config
-from s2r_cli.experts.generate import generate_expert_set
-from s2r_cli.rollout.replay import replay_session
+from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
+from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.tasks import ALL_TASKS
 
 runner = CliRunner()
@@ -24,11 +24,11 @@ STUDY = ("-p", "table_lateral_friction", "-p", "cube_lateral_friction",
 @pytest.fixture(scope="module")
 def world(tmp_path_factory) -> tuple[Path, Path]:
     root = tmp_path_factory.mktemp("identify_ray")
-    generate_expert_set(root / "experts", Config(), ALL_TASKS[:1], 2, seed=0)
+    generate_expert_set(GenerateRequest(root / "experts", Config(), ALL_TASKS[:1], 2, seed=0))
     real = Config.model_validate(
         {"sim": {"physics": {"table_lateral_friction": 2.0}}, "camera": {"width": 64, "height": 64}}
     )
-    replay_session(root / "experts", root / "real", "sim", real, calibrate=False)
+    replay_session(ReplayRequest(root / "experts", root / "real", "sim", real, guide=False))
     return root / "experts", root / "real"
 
 

@@ -281,7 +281,10 @@ def test_serve_policy_serves_a_checkpoint_until_interrupted(act_dir: Path) -> No
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    code = f"from s2r_cli.policy.server import serve_policy\nserve_policy('lerobot:{act_dir}', port={port})\n"
+    code = (
+        "from s2r_cli.policy.server import ServeRequest, serve_policy\n"
+        f"serve_policy(ServeRequest('lerobot:{act_dir}', port={port}))\n"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + 120.0

@@ -518,7 +518,7 @@ def test_non_loopback_without_a_key_is_refused_before_binding(
     host: str, policy: CountingPolicy, no_bind: None
 ) -> None:
     with pytest.raises(
-        ExposedServerError, match=rf"--host {re.escape(repr(host))} is not a loopback"
+        ExposedServerError, match=rf"host {re.escape(repr(host))} is not a loopback"
     ):
         PolicyServer(policy, host=host, port=0)
     assert issubclass(ExposedServerError, S2RError)

@@ -239,11 +239,10 @@ def test_scripted_noise_is_seeded_per_episode_and_only_moves_translations() -> N
 @pytest.fixture(scope="module")
 def expert_set(tmp_path_factory: pytest.TempPathFactory) -> Path:
     from s2r_cli.config import Config
-    from s2r_cli.experts.generate import generate_expert_set
-    from s2r_cli.tasks import parse_tasks
+    from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 
     out = tmp_path_factory.mktemp("experts") / "set"
-    generate_expert_set(out, Config(), parse_tasks("push_left_red,push_right_blue"), 1, seed=5)
+    generate_expert_set(GenerateRequest(out, Config(), "push_left_red,push_right_blue", 1, seed=5))
     return out
 
 

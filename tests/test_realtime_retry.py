@@ -4,6 +4,7 @@ raised from inside the motion as the lab's driver raises it)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -12,7 +13,8 @@ from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.config import Config
 from s2r_cli.config.loading import config_from_dict
 from s2r_cli.errors import ConfigError
-from s2r_cli.rollout.replay import replay_session
+from s2r_cli.progress import ProgressFn
+from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.rollout.runner import EpisodeRunner
 from s2r_cli.storage.session import Session
 
@@ -36,6 +38,11 @@ def stop_first_motions(monkeypatch: pytest.MonkeyPatch, n: int) -> list[int]:
     return calls
 
 
+def messages_to(say: Callable[[str], None]) -> ProgressFn:
+    """The progress callback that hands each message to ``say``."""
+    return lambda p: say(p.message) if p.message else None
+
+
 def config(retries: int) -> Config:
     return Config.model_validate({"lab": {"realtime_retries": retries}})
 
@@ -44,7 +51,9 @@ def test_a_stopped_episode_is_redone_at_once_and_recorded_once(expert_set, tmp_p
     calls = stop_first_motions(monkeypatch, 2)
     said: list[str] = []
     out = tmp_path / "run"
-    replay_session(expert_set, out, "sim", config(2), "0", calibrate=False, on_event=said.append)
+    replay_session(
+        ReplayRequest(expert_set, out, "sim", config(2), "0", guide=False), messages_to(said.append)
+    )
     assert len(calls) == 3
     entry = Session.open(out).entries[0]
     assert entry.status == "success" and entry.bag == "bags/episode_000000", entry
@@ -63,7 +72,8 @@ def test_after_the_last_retry_the_episode_stays_aborted_and_resume_redoes_it(
     said: list[str] = []
     out = tmp_path / "run"
     summary = replay_session(
-        expert_set, out, "sim", config(1), "0,1", calibrate=False, on_event=said.append
+        ReplayRequest(expert_set, out, "sim", config(1), "0,1", guide=False),
+        messages_to(said.append),
     )
     assert len(calls) == 3  # episode 0 twice (stopped both times), then episode 1
     entries = Session.open(out).entries
@@ -73,14 +83,16 @@ def test_after_the_last_retry_the_episode_stays_aborted_and_resume_redoes_it(
     assert f"episode 0: aborted ({STOP}); the next run redoes it" in said
     assert [e.status for e in summary.results] == ["aborted", "success"]
     monkeypatch.undo()
-    replay_session(expert_set, out, "sim", config(1), "0,1", calibrate=False, resume=True)
+    replay_session(
+        ReplayRequest(expert_set, out, "sim", config(1), "0,1", guide=False, resume=True)
+    )
     assert Session.open(out).entries[0].status == "success"
 
 
 def test_no_retries_leaves_the_first_stop_to_resume(expert_set, tmp_path: Path, monkeypatch):
     calls = stop_first_motions(monkeypatch, 1)
     out = tmp_path / "run"
-    replay_session(expert_set, out, "sim", config(0), "0", calibrate=False)
+    replay_session(ReplayRequest(expert_set, out, "sim", config(0), "0", guide=False))
     assert len(calls) == 1 and Session.open(out).entries[0].status == "aborted"
 
 

@@ -17,7 +17,7 @@ from hypothesis import strategies as st
 
 from s2r_cli.config import Config
 from s2r_cli.errors import SafetyError
-from s2r_cli.evaluate.engine import EvaluationRequest, evaluate_policy
+from s2r_cli.evaluate.engine import EvaluateRequest, evaluate_policy
 from s2r_cli.evaluate.report import EVALUATION_FILE
 from s2r_cli.execution.safety import check_poses_in_workspace, clip_to_workspace
 from s2r_cli.recording.reader import read_episode_bag
@@ -81,7 +81,7 @@ class Descend:
 
 def run(tmp_path: Path, clip: bool):  # type: ignore[no-untyped-def]
     cfg = Config.model_validate({"safety": {"clip_policy_targets": clip}})
-    request = EvaluationRequest(
+    request = EvaluateRequest(
         policy=Descend(), backend="sim", config=cfg, out=tmp_path, tasks="push_left_red",
         trials=1, seed=0,
     )  # fmt: skip

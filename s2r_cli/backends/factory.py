@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Protocol
 from s2r_cli.backends.base import Camera, RobotDriver, World
 from s2r_cli.backends.realtime import RealtimeAccount
 from s2r_cli.config import Config
-from s2r_cli.errors import InputError, choices
+from s2r_cli.errors import InputError, RequestError, choices
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.tasks import judge_success, task_by_name
 
@@ -75,10 +75,10 @@ def open_backend(name: str, config: Config, options: BackendOptions | None = Non
         from s2r_cli.backends.franky.fr3 import FR3Backend
 
         if not options.robot_ip:
-            raise InputError("--backend fr3 needs --robot-ip (the FR3's FCI address)")
+            raise RequestError("{backend} fr3 needs {robot_ip} (the FR3's FCI address)")
         if options.camera is None:
-            raise InputError(
-                "--backend fr3 needs --camera (an OpenCV device index such as 0, or a device path)"
+            raise RequestError(
+                "{backend} fr3 needs {camera} (an OpenCV device index such as 0, or a device path)"
             )
         return FR3Backend(config, options.robot_ip, options.camera)
     raise InputError(f"unknown backend {name!r}; valid backends: {choices(BACKENDS)}")

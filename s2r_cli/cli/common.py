@@ -44,15 +44,22 @@ SetOpt = Annotated[
     ),
 ]
 
+
+def resume_option(help: str) -> Any:
+    """``--resume`` (``help``: what is continued)."""
+    return typer.Option("--resume", help=help)
+
+
+def overwrite_option(help: str) -> Any:
+    """``--overwrite`` (``help``: what is replaced)."""
+    return typer.Option("--overwrite", help=help)
+
+
 ResumeOpt = Annotated[
-    bool,
-    typer.Option("--resume", help="Continue the interrupted work in --out (finished items kept)."),
+    bool, resume_option("Continue the interrupted work in --out (finished items kept).")
 ]
 OverwriteOpt = Annotated[
-    bool,
-    typer.Option(
-        "--overwrite", help="Replace what this command wrote in --out (never another folder)."
-    ),
+    bool, overwrite_option("Replace what this command wrote in --out (never another folder).")
 ]
 SessionResumeOpt = Annotated[
     bool,

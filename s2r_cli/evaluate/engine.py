@@ -1,6 +1,6 @@
 """``s2r evaluate``: closed-loop rollouts of a chunk policy on a robot backend, recorded like a replay.
 
-One :class:`EvaluationRequest` says what to evaluate; :func:`evaluate_policy` runs it:
+One :class:`EvaluateRequest` says what to evaluate; :func:`evaluate_policy` runs it:
 
 * the trials (:mod:`s2r_cli.evaluate.trials`): sampled feasible scenes from the seed, or the
   episodes of an expert set (``--experts``, required by ``--policy expert``, which then
@@ -32,7 +32,7 @@ import numpy as np
 
 from s2r_cli.backends.factory import BACKENDS, BackendOptions, open_backend
 from s2r_cli.config import Config
-from s2r_cli.errors import InputError, PolicyError, choices
+from s2r_cli.errors import PolicyError, RequestError, choices
 from s2r_cli.evaluate.closed_loop import ClosedLoop, LoopOutcome
 from s2r_cli.evaluate.report import (
     EvaluatedTrial,
@@ -46,12 +46,13 @@ from s2r_cli.evaluate.trials import ScenePlanner, TrialSpec, plan_trials, sample
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.policy.base import Policy
 from s2r_cli.policy.spec import PolicyResources, make_policy, parse_spec
+from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.rollout.episode import (
     EpisodeSpec,
     SessionKey,
-    open_session,
+    check_session,
+    claim_session,
     record_episode,
-    refuse_unless_resume,
 )
 from s2r_cli.rollout.runner import EpisodeRunner, EventFn
 from s2r_cli.storage.jsonable import plain_metadata
@@ -62,8 +63,8 @@ TrialFn = Callable[[EvaluatedTrial], None]
 
 
 @dataclass(frozen=True)
-class EvaluationRequest:
-    """Everything ``s2r evaluate`` is asked (the CLI options, one field each).
+class EvaluateRequest:
+    """Everything ``s2r evaluate`` is asked (one field per CLI option, named as it).
 
     ``policy``: a SPEC (``expert``, ``scripted``, ``lerobot:DIR``, ``ws://HOST:PORT``) or a
     :class:`Policy` object; ``tasks``: ``"all"``, comma-separated names, or tasks; ``trials``: per
@@ -71,7 +72,9 @@ class EvaluationRequest:
     as the world reports success (``None``: yes, except for ``--policy expert``, which runs its
     whole episode as a replay does); ``guide``: place objects with the pointer guide (``None``:
     on ``fr3`` only); ``device`` / ``api_key``: for a ``lerobot:`` / ``ws://`` policy;
-    ``resume``: continue the session in ``out``.
+    ``resume`` / ``overwrite``: the ``out`` policy
+    (:func:`~s2r_cli.rollout.episode.claim_session`); ``robot_ip`` / ``camera``: fr3 only.
+    Validated when built (errors name the fields).
     """
 
     policy: str | Policy
@@ -82,12 +85,27 @@ class EvaluationRequest:
     trials: int = 5
     seed: int = 0
     experts: Path | None = None
-    options: BackendOptions | None = None
     stop_on_success: bool | None = None
     guide: bool | None = None
     device: str | None = None
     api_key: str | None = None
     resume: bool = False
+    overwrite: bool = False
+    robot_ip: str | None = None
+    camera: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise RequestError(f"{{backend}} {self.backend!r}: expected {choices(BACKENDS)}")
+        if self.trials < 1:
+            raise RequestError(f"{{trials}} {self.trials}: expected at least 1 trial per task")
+        if self.resume and self.overwrite:
+            raise RequestError("{resume} and {overwrite} exclude each other")
+        if self.is_expert and self.experts is None:
+            raise RequestError(
+                "{policy} expert needs {experts} DIR (the expert set whose episodes it replays)"
+            )
+        object.__setattr__(self, "out", Path(self.out))
 
     @property
     def is_expert(self) -> bool:
@@ -104,26 +122,17 @@ class EvaluationRequest:
     def task_list(self) -> tuple[Task, ...]:
         return parse_tasks(self.tasks) if isinstance(self.tasks, str) else tuple(self.tasks)
 
-    def check(self) -> None:
-        """The arguments that can be refused before anything is loaded (one line each)."""
-        if self.backend not in BACKENDS:
-            raise InputError(f"--backend {self.backend!r}: expected {choices(BACKENDS)}")
-        if self.trials < 1:
-            raise InputError(f"--trials {self.trials}: expected at least 1 trial per task")
-        if self.is_expert and self.experts is None:
-            raise InputError(
-                "--policy expert needs --experts DIR (the expert set whose episodes it replays)"
-            )
-
 
 @dataclass(frozen=True)
-class EvaluationSummary:
+class EvaluateResult:
     """What :func:`evaluate_policy` did.
 
     ``per_task`` / ``overall`` count every finished trial of the requested set (this run's and
-    those of earlier runs of the session), ``trials`` lists them; ``results``: the trials run now
-    (aborted ones included); ``skipped``: ids already finished; ``pending``: ids still to run
-    (aborted), empty after a complete run."""
+    those of earlier runs of the session), with their means and medians (as ``evaluation.json``
+    holds them), ``trials`` lists them; ``results``: the trials run now (aborted ones
+    included); ``skipped``: ids already finished; ``pending``: ids still to run (aborted), empty
+    after a complete run; ``clipped_targets`` targets were clipped into the envelope in
+    ``clipped_trials`` finished trials (``safety.clip_policy_targets``)."""
 
     session: Path
     report: Path
@@ -138,27 +147,39 @@ class EvaluationSummary:
     pending: tuple[int, ...]
     wall_s: float
 
+    @property
+    def clipped_targets(self) -> int:
+        return sum(r.record.clipped_targets for r in self.trials if r.record is not None)
 
-def evaluate_policy(
-    request: EvaluationRequest,
-    *,
-    on_event: EventFn | None = None,
-    on_trial: TrialFn | None = None,
-    on_start: Callable[[int, int], None] | None = None,
-) -> EvaluationSummary:
-    """Run ``request`` (see the module doc). ``on_start(total, already_done)``,
-    ``on_trial(trial)`` after every trial, ``on_event(message)`` for set-up steps."""
+    @property
+    def clipped_trials(self) -> int:
+        return sum(r.record.clipped_targets > 0 for r in self.trials if r.record is not None)
+
+    @property
+    def failures(self) -> tuple[EvaluatedTrial, ...]:
+        """The trials run now that did not succeed."""
+        return tuple(r for r in self.results if r.status != "success")
+
+
+def evaluate_policy(request: EvaluateRequest, progress: ProgressFn = no_progress) -> EvaluateResult:
+    """Run ``request`` (see the module doc). Progress: stage ``"evaluate"``, one value at the
+    start, one per finished trial (its status as ``outcome``), the set-up steps as
+    ``message``."""
     t_wall = time.perf_counter()
-    say = on_event or (lambda _m: None)
-    request.check()
     config = request.config
     task_list = request.task_list()
     identity = _policy_identity(request.policy)
+    total, done = 0, 0
+
+    def say(message: str) -> None:
+        progress(Progress("evaluate", done, total or None, message=message))
+
     expert_set = load_expert_set(Path(request.experts)) if request.experts is not None else None
     specs = plan_trials(
         task_list, request.trials, request.seed, config, expert_set, request.is_expert, say
     )
     ids = [s.episode_id for s in specs]
+    total = len(ids)
     key = SessionKey(
         kind="evaluate",
         experts=None if expert_set is None else expert_set.root,
@@ -166,7 +187,8 @@ def evaluate_policy(
         executor=config.executor.kind,
         config=config.model_dump(mode="json"),
     )
-    refuse_unless_resume(request.out, request.resume, key)  # before the policy connects
+    # before the policy loads or connects: a refused folder costs no model load
+    check_session(request.out, key, resume=request.resume, overwrite=request.overwrite)
 
     policy = _open_policy(request)
     try:
@@ -178,7 +200,9 @@ def evaluate_policy(
                 f"policy {identity} returns chunks of {size} actions, the evaluation executes "
                 f"expert.k_actions={k} per chunk; pass --set expert.k_actions={size}"
             )
-        session = open_session(request.out, request.resume, key)
+        session = claim_session(
+            request.out, key, resume=request.resume, overwrite=request.overwrite
+        )
         plan = EvaluationIndex(
             policy=identity,
             policy_metadata=meta,
@@ -194,9 +218,16 @@ def evaluate_policy(
         report.write(session)
         todo_ids = set(session.pending(ids))
         skipped = tuple(i for i in ids if i not in todo_ids)
-        if on_start is not None:
-            on_start(len(ids), len(skipped))
+        done = len(skipped)
+        progress(Progress("evaluate", done, total, f"{done} already done" if done else ""))
         results: list[EvaluatedTrial] = []
+
+        def on_trial(trial: EvaluatedTrial) -> None:
+            nonlocal done
+            done += 1
+            status = f"trial {trial.task} {trial.episode_id} {trial.status}"
+            progress(Progress("evaluate", done, total, status, outcome=trial.status))
+
         if todo_ids:
             todo = [s for s in specs if s.episode_id in todo_ids]
             results = _run_trials(request, policy, session, report, todo, say, on_trial)
@@ -204,7 +235,7 @@ def evaluate_policy(
         if isinstance(request.policy, str):  # built here: closed here
             policy.close()
     per_task, overall = report.write(session)
-    return EvaluationSummary(
+    return EvaluateResult(
         session=Path(request.out),
         report=report.path,
         policy=identity,
@@ -220,7 +251,7 @@ def evaluate_policy(
     )
 
 
-def _open_policy(request: EvaluationRequest) -> Policy:
+def _open_policy(request: EvaluateRequest) -> Policy:
     if not isinstance(request.policy, str):
         return request.policy
     resources = PolicyResources(
@@ -242,18 +273,19 @@ def _policy_identity(spec: str | Policy) -> str:
 
 
 def _run_trials(
-    request: EvaluationRequest,
+    request: EvaluateRequest,
     policy: Policy,
     session: Session,
     report: EvaluationReport,
     todo: Sequence[TrialSpec],
     say: EventFn,
-    on_trial: TrialFn | None,
+    on_trial: TrialFn,
 ) -> list[EvaluatedTrial]:
     """Open the backend, run ``todo`` in order, rewrite ``evaluation.json`` after each."""
     config, plan = request.config, report.plan
     results: list[EvaluatedTrial] = []
-    backend = open_backend(request.backend, config, request.options)
+    options = BackendOptions(request.robot_ip, request.camera)
+    backend = open_backend(request.backend, config, options)
     try:
         runner = EpisodeRunner(backend, config, say)
         scenes = None
@@ -274,8 +306,7 @@ def _run_trials(
             report.put(spec.episode_id, trial.record)
             report.write(session)
             results.append(trial)
-            if on_trial is not None:
-                on_trial(trial)
+            on_trial(trial)
     finally:
         backend.close()
     return results

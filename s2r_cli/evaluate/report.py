@@ -13,6 +13,7 @@ and a different policy or seed in the same folder is refused.
 
 from __future__ import annotations
 
+import statistics
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,9 @@ class TrialRecord(Record):
 
 
 class Rate(Record):
-    """``successes`` of ``trials``, the rate and its Wilson interval (``None`` without trials)."""
+    """``successes`` of ``trials``, the rate and its Wilson interval (``None`` without trials);
+    per finished trial, the mean chunks executed and motion time and the median of the trials'
+    median inference round trips (``None`` where no trial has the figure)."""
 
     ERROR: ClassVar[type[S2RError]] = SessionError
 
@@ -52,6 +55,9 @@ class Rate(Record):
     trials: int
     rate: float | None
     ci95: tuple[float, float] | None
+    mean_chunks: float | None = None
+    mean_motion_s: float | None = None
+    median_infer_ms: float | None = None
 
 
 class EvaluationIndex(IndexFile):
@@ -128,17 +134,41 @@ class TaskSummary:
     rate: float | None
     ci_low: float | None
     ci_high: float | None
+    mean_chunks: float | None = None
+    mean_motion_s: float | None = None
+    median_infer_ms: float | None = None
 
     @classmethod
     def of(cls, task: str, trials: Sequence[EvaluatedTrial]) -> TaskSummary:
         n = len(trials)
         k = sum(t.status == "success" for t in trials)
         p = wilson_interval(k, n, CONFIDENCE)
-        return cls(task, k, n, p.rate, p.low, p.high)
+        chunks = [t.chunks for t in trials if t.chunks is not None]
+        motion = [t.entry.motion_s for t in trials if t.entry.motion_s is not None]
+        infer = [t.infer_ms_median for t in trials if t.infer_ms_median is not None]
+        return cls(
+            task,
+            k,
+            n,
+            p.rate,
+            p.low,
+            p.high,
+            statistics.mean(chunks) if chunks else None,
+            statistics.mean(motion) if motion else None,
+            statistics.median(infer) if infer else None,
+        )
 
     def to_rate(self) -> Rate:
         ci = None if self.ci_low is None or self.ci_high is None else (self.ci_low, self.ci_high)
-        return Rate(successes=self.successes, trials=self.trials, rate=self.rate, ci95=ci)
+        return Rate(
+            successes=self.successes,
+            trials=self.trials,
+            rate=self.rate,
+            ci95=ci,
+            mean_chunks=self.mean_chunks,
+            mean_motion_s=self.mean_motion_s,
+            median_infer_ms=self.median_infer_ms,
+        )
 
 
 def reconcile(

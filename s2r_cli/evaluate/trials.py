@@ -20,7 +20,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from s2r_cli.config import Config
-from s2r_cli.errors import InputError, S2RError
+from s2r_cli.errors import InputError, RequestError, S2RError
 from s2r_cli.execution.executor import Executor, plan_open_loop
 from s2r_cli.experts.expert_set import ExpertSet
 from s2r_cli.experts.scripted import ScriptedPusher
@@ -155,13 +155,14 @@ def _expert_trials(
     for task in tasks:
         ids = by_task.get(task.name, [])
         if not ids:
-            raise InputError(
-                f"--experts {expert_set.root}: holds no episode of task {task.name} "
-                f"(it has {sorted(by_task)}); choose --tasks among them"
+            raise RequestError(
+                f"{{experts}} {expert_set.root}: holds no episode of task {task.name} "
+                f"(it has {sorted(by_task)}); choose {{tasks}} among them"
             )
         if len(ids) < trials:
             on_event(
-                f"{task.name}: the expert set has {len(ids)} episodes, fewer than --trials {trials}"
+                f"{task.name}: the expert set has {len(ids)} episodes, fewer than the {trials} "
+                "trials asked per task"
             )
         for j, eid in enumerate(ids[:trials]):
             ep = expert_set.load(eid, with_images=False)

@@ -17,7 +17,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from s2r_cli.config import Config, config_from_dict
-from s2r_cli.errors import EpisodeFileError, InputError, S2RError
+from s2r_cli.errors import EpisodeFileError, InputError, RequestError, S2RError
 from s2r_cli.experts.episodes import ExpertEpisode, load_episode
 from s2r_cli.storage.index import IndexFile, Record
 from s2r_cli.tasks import ALL_TASKS, Task
@@ -51,9 +51,11 @@ class Shard:
             i_str, n_str = spec.split("/")
             index, count = int(i_str), int(n_str)
         except ValueError:
-            raise InputError(f"--shard {spec!r}: expected I/N with integers, e.g. 0/4") from None
+            raise RequestError(
+                f"{{shard}} {spec!r}: expected I/N with integers, e.g. 0/4"
+            ) from None
         if count < 1 or not 0 <= index < count:
-            raise InputError(f"--shard {spec!r}: expected 0 <= I < N and N >= 1")
+            raise RequestError(f"{{shard}} {spec!r}: expected 0 <= I < N and N >= 1")
         return cls(index, count)
 
 
@@ -62,7 +64,7 @@ def episode_specs(
 ) -> list[EpisodeSpec]:
     """Every episode of the set (or of one shard), sorted by id."""
     if n_per_task < 1:
-        raise InputError(f"--n-per-task {n_per_task}: expected a positive integer")
+        raise RequestError(f"{{n_per_task}} {n_per_task}: expected a positive integer")
     specs = sorted(
         (
             EpisodeSpec(ALL_TASKS.index(t) * n_per_task + j, t, j)

@@ -12,8 +12,8 @@ are saved.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Generator
-from dataclasses import dataclass, replace
+from collections.abc import Generator
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ from s2r_cli import __version__
 from s2r_cli.backends.sim.backend import SimBackend
 from s2r_cli.backends.sim.params import sim_params_from_config
 from s2r_cli.config import Config
-from s2r_cli.errors import EpisodeFileError, InputError, S2RError
+from s2r_cli.errors import EpisodeFileError, RequestError, S2RError
 from s2r_cli.execution.executor import Executor, plan_open_loop
 from s2r_cli.experts.episodes import ExpertEpisode, episode_filename, load_episode, save_episode
 from s2r_cli.experts.expert_set import (
@@ -38,8 +38,10 @@ from s2r_cli.experts.expert_set import (
 from s2r_cli.experts.scripted import ScriptedPusher
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.parallel import ParallelSpec, prepare, run_unordered
+from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.recording.trace import TraceRecorder
-from s2r_cli.tasks import Task, judge_success, sample_scene
+from s2r_cli.storage.out_dir import OutMode, claim_out
+from s2r_cli.tasks import Task, judge_success, parse_tasks, sample_scene
 
 
 @dataclass(frozen=True)
@@ -52,14 +54,6 @@ class EpisodeOutcome:
     path_length_m: float
     wall_s: float
     reason: str
-
-
-@dataclass(frozen=True)
-class GenerationSummary:
-    out: Path
-    outcomes: tuple[EpisodeOutcome, ...]
-    skipped: int  # already present (resume)
-    wall_s: float
 
 
 class ExpertGenerator:
@@ -194,38 +188,111 @@ def _worker_close() -> None:
 # --- the engine entry point ---------------------------------------------------------------------
 
 
-def _prepare_out(out: Path, manifest: Manifest, resume: bool, overwrite: bool) -> set[int]:
-    """Create/validate the output folder; returns the ids already done (resume)."""
-    if resume and overwrite:
-        raise InputError("--resume and --overwrite exclude each other")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
-    nonempty = out.is_dir() and any(out.iterdir())
-    if nonempty and not (resume or overwrite):
-        raise InputError(
-            f"--out {out}: folder is not empty; pass --resume to continue it or --overwrite to replace it"
+@dataclass(frozen=True)
+class GenerateRequest:
+    """What ``s2r generate-experts`` is asked (one field per CLI option, named as it).
+
+    ``tasks``: ``"all"``, comma-separated names, or tasks; ``shard``: ``"I/N"`` or a
+    :class:`Shard`; ``workers`` local processes, or the Ray cluster at ``ray`` (``"auto"`` or
+    HOST:PORT): the files are the same either way; ``resume`` / ``overwrite``: the ``--out``
+    policy (:func:`s2r_cli.storage.out_dir.claim_out`). Validated when built."""
+
+    out: Path
+    config: Config = field(default_factory=Config)
+    tasks: str | tuple[Task, ...] = "all"
+    n_per_task: int = 50
+    seed: int = 0
+    workers: int = 1
+    shard: str | Shard | None = None
+    ray: str | None = None
+    images: bool = False
+    resume: bool = False
+    overwrite: bool = False
+
+    def __post_init__(self) -> None:
+        if self.n_per_task < 1:
+            raise RequestError(f"{{n_per_task}} {self.n_per_task}: expected a positive integer")
+        if self.resume and self.overwrite:
+            raise RequestError("{resume} and {overwrite} exclude each other")
+        object.__setattr__(self, "out", Path(self.out))
+        if isinstance(self.tasks, str):
+            object.__setattr__(self, "tasks", parse_tasks(self.tasks))
+        if isinstance(self.shard, str):
+            object.__setattr__(self, "shard", Shard.parse(self.shard))
+        ParallelSpec(self.workers, self.ray).check()
+
+    @property
+    def task_list(self) -> tuple[Task, ...]:
+        assert not isinstance(self.tasks, str)  # parsed in __post_init__
+        return self.tasks
+
+    @property
+    def shard_spec(self) -> Shard | None:
+        assert not isinstance(self.shard, str)
+        return self.shard
+
+
+@dataclass(frozen=True)
+class TaskTally:
+    """One task's episodes run now: ``kept`` of ``run``, the simulated success rate over every
+    attempt, the mean path length of the kept ones and the time spent."""
+
+    task: str
+    kept: int
+    run: int
+    sim_success_rate: float
+    mean_path_length_m: float
+    wall_s: float
+
+    @classmethod
+    def of(cls, task: str, rows: list[EpisodeOutcome]) -> TaskTally:
+        kept = [o for o in rows if o.success]
+        attempts = sum(o.attempts for o in rows)
+        return cls(
+            task,
+            len(kept),
+            len(rows),
+            sum(o.successes for o in rows) / attempts if attempts else 0.0,
+            sum(o.path_length_m for o in kept) / len(kept) if kept else 0.0,
+            sum(o.wall_s for o in rows),
         )
-    if nonempty and overwrite:
-        if not (out / MANIFEST).is_file():
-            raise InputError(
-                f"--out {out}: refusing to --overwrite a folder that is not an expert set (no {MANIFEST})"
-            )
-        for f in out.glob("episode_*.npz*"):
-            f.unlink()
-        (out / MANIFEST).unlink()
-    out.mkdir(parents=True, exist_ok=True)
+
+
+@dataclass(frozen=True)
+class GenerateResult:
+    """``outcomes``: the episodes run now (kept or failed), by id; ``per_task``: their tallies
+    (in order of first appearance); ``skipped``: already present (resume)."""
+
+    out: Path
+    outcomes: tuple[EpisodeOutcome, ...]
+    skipped: int
+    wall_s: float
+
+    @property
+    def per_task(self) -> tuple[TaskTally, ...]:
+        tasks = dict.fromkeys(o.task for o in self.outcomes)
+        return tuple(TaskTally.of(t, [o for o in self.outcomes if o.task == t]) for t in tasks)
+
+
+def _prepare_out(request: GenerateRequest, manifest: Manifest) -> set[int]:
+    """Claim ``out`` (:func:`claim_out`, marker: the manifest); returns the ids already done."""
+    out = request.out
+    mode = claim_out(
+        out,
+        marker=MANIFEST,
+        what="an expert set",
+        resume=request.resume,
+        overwrite=request.overwrite,
+    )
     done: set[int] = set()
-    if nonempty and resume:
-        if not (out / MANIFEST).is_file():
-            raise InputError(f"--out {out}: cannot --resume, no {MANIFEST} there")
+    if mode is OutMode.RESUME:
         found = ManifestFile.load(out / MANIFEST)
         found.check_same(
-            manifest.to_file(), out, hint="resume with the same arguments, or choose another --out"
+            manifest.to_file(), out, hint="resume with the same arguments, or choose another folder"
         )
-        old = found.manifest()
         for tmp in out.glob("*.tmp"):
             tmp.unlink()
-        for entry in old.episodes:
+        for entry in found.manifest().episodes:
             try:
                 load_episode(out / entry.file, with_images=False)
                 done.add(entry.episode_id)
@@ -235,38 +302,27 @@ def _prepare_out(out: Path, manifest: Manifest, resume: bool, overwrite: bool) -
 
 
 def generate_expert_set(
-    out: Path,
-    config: Config,
-    tasks: tuple[Task, ...],
-    n_per_task: int,
-    seed: int,
-    workers: int = 1,
-    shard: Shard | None = None,
-    images: bool = False,
-    resume: bool = False,
-    overwrite: bool = False,
-    on_outcome: Callable[[EpisodeOutcome], None] | None = None,
-    on_start: Callable[[int, int], None] | None = None,
-    ray_address: str | None = None,
-) -> GenerationSummary:
-    """Generate (or continue) an expert set in ``out``. ``on_start(total, already_done)`` and
-    ``on_outcome`` feed a progress display. ``workers`` local processes, or the Ray cluster at
-    ``ray_address`` ("auto" or HOST:PORT); the files are the same either way."""
-    engine = ParallelSpec(workers, ray_address)
-    prepare(engine)  # an unreachable cluster fails before --out is touched
-    specs = episode_specs(tasks, n_per_task, shard)
+    request: GenerateRequest, progress: ProgressFn = no_progress
+) -> GenerateResult:
+    """Generate (or continue) the expert set ``request.out``; one :class:`Progress` of stage
+    ``"experts"`` at the start and after every episode (outcome ``"success"``: kept,
+    ``"failure"``: no attempt succeeded)."""
+    config, tasks, out, seed = request.config, request.task_list, request.out, request.seed
+    engine = ParallelSpec(request.workers, request.ray)
+    prepare(engine)  # an unreachable cluster fails before out is touched
+    specs = episode_specs(tasks, request.n_per_task, request.shard_spec)
     base = Manifest(
         s2r_version=__version__,
         config=config.model_dump(mode="json"),
         seed=seed,
         tasks=tuple(t.name for t in tasks),
-        n_per_task=n_per_task,
-        images=images,
-        shard=shard,
+        n_per_task=request.n_per_task,
+        images=request.images,
+        shard=request.shard_spec,
         complete=False,
         episodes=(),
     )
-    done = _prepare_out(out, base, resume, overwrite)
+    done = _prepare_out(request, base)
     old_entries = {e.episode_id: e for e in (read_manifest(out).episodes if done else ())}
     entries: dict[int, ManifestEntry] = {i: old_entries[i] for i in done if i in old_entries}
     todo = [s for s in specs if s.episode_id not in done]
@@ -276,8 +332,8 @@ def generate_expert_set(
         replace(base, episodes=ordered, complete=complete).write(out)
 
     write_manifest(False)
-    if on_start is not None:
-        on_start(len(specs), len(done))
+    total = len(specs)
+    progress(Progress("experts", len(done), total, f"{len(done)} already done" if done else ""))
     t0 = time.perf_counter()
     outcomes: list[EpisodeOutcome] = []
 
@@ -293,10 +349,18 @@ def generate_expert_set(
             )
         outcomes.append(outcome)
         write_manifest(False)
-        if on_outcome is not None:
-            on_outcome(outcome)
+        status = "success" if outcome.success else "failure"
+        progress(
+            Progress(
+                "experts",
+                len(done) + len(outcomes),
+                total,
+                f"episode {outcome.episode_id} {'kept' if outcome.success else 'failed'}",
+                outcome=status,
+            )
+        )
 
-    init_args = (config.model_dump_json(), images, seed)
+    init_args = (config.model_dump_json(), request.images, seed)
     results = run_unordered(engine, _worker_init, init_args, _worker_run, todo)
     try:
         for ep, outcome in results:
@@ -306,7 +370,7 @@ def generate_expert_set(
             results.close()  # stops the workers now on an error or Ctrl-C
         _worker_close()  # the in-process engine's world, if it ran here
     write_manifest(True)
-    return GenerationSummary(
+    return GenerateResult(
         out,
         tuple(sorted(outcomes, key=lambda o: o.episode_id)),
         len(done),

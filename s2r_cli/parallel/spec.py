@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from s2r_cli.errors import InputError
+from s2r_cli.errors import RequestError
 
 
 @dataclass(frozen=True)
@@ -16,7 +16,8 @@ class ParallelSpec:
     ray_address: str | None = None
 
     def check(self) -> None:
+        """Errors name the request fields ``workers`` and ``ray`` (the option names)."""
         if self.workers < 1:
-            raise InputError(f"--workers {self.workers}: expected a positive integer")
+            raise RequestError(f"{{workers}} {self.workers}: expected a positive integer")
         if self.ray_address is not None and not self.ray_address.strip():
-            raise InputError("--ray '': expected 'auto' or HOST:PORT of the Ray head")
+            raise RequestError("{ray} '': expected 'auto' or HOST:PORT of the Ray head")

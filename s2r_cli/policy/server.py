@@ -48,12 +48,15 @@ import threading
 import time
 import traceback
 from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.server import Server, ServerConnection, serve
 
-from s2r_cli.errors import PolicyError
+from s2r_cli.config import Config
+from s2r_cli.errors import PolicyError, RequestError
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext, Policy
 from s2r_cli.policy.implicit_episodes import (
@@ -70,6 +73,7 @@ from s2r_cli.policy.server_auth import (
     is_loopback,
 )
 from s2r_cli.policy.spec import PolicyResources, make_policy
+from s2r_cli.progress import Progress, ProgressFn, no_progress
 
 __all__ = [
     "DEFAULT_HOST",
@@ -80,6 +84,8 @@ __all__ = [
     "ExposedServerError",
     "Handshake",
     "PolicyServer",
+    "ServeRequest",
+    "ServeResult",
     "check_exposure",
     "is_loopback",
     "scene_change",
@@ -295,20 +301,89 @@ class PolicyServer:
         return {protocol.ACK_KEY: protocol.CTRL_RESET}
 
 
-def serve_policy(
-    spec: str,
-    host: str = DEFAULT_HOST,
-    port: int = DEFAULT_PORT,
-    resources: PolicyResources | None = None,
-    max_message_bytes: int = protocol.DEFAULT_MAX_MESSAGE_BYTES,
-    api_key: str | None = None,
-) -> None:
-    """``s2r serve-policy``: build the policy a SPEC names and serve it until interrupted."""
-    check_exposure(host, api_key)
-    policy = make_policy(spec, resources)
+@dataclass(frozen=True)
+class ServeRequest:
+    """What ``s2r serve-policy`` is asked (one field per CLI option, named as it).
+
+    ``policy``: a SPEC (``expert`` with ``experts``, ``scripted``, ``lerobot:DIR`` on
+    ``device``, ``ws://HOST:PORT`` as a relay); ``api_key``: the key every client must send
+    (``""`` counts as none; required off loopback); ``max_message_mb``: the largest request or
+    reply. Validated when built: nothing is loaded or bound by a refused request."""
+
+    policy: str
+    host: str = DEFAULT_HOST
+    port: int = DEFAULT_PORT
+    experts: Path | None = None
+    device: str | None = None
+    api_key: str | None = None
+    max_message_mb: float = protocol.DEFAULT_MAX_MESSAGE_BYTES / (1024 * 1024)
+    config: Config = field(default_factory=Config)
+
+    def __post_init__(self) -> None:
+        if not self.max_message_mb > 0:
+            raise RequestError(
+                f"{{max_message_mb}} {self.max_message_mb}: expected a positive size"
+            )
+        if not self.api_key:
+            object.__setattr__(self, "api_key", None)
+        else:
+            try:
+                protocol.check_api_key(self.api_key, f"{{api_key}} / {protocol.API_KEY_ENV}")
+            except PolicyError as exc:
+                raise RequestError(str(exc)) from None
+        check_exposure(self.host, self.api_key)
+
+    @property
+    def max_message_bytes(self) -> int:
+        return int(self.max_message_mb * 1024 * 1024)
+
+
+@dataclass(frozen=True)
+class ServeResult:
+    """Where the policy was served until it stopped: ``uri``, the policy's ``name`` (from its
+    metadata) and whether clients had to send the key."""
+
+    uri: str
+    name: str
+    requires_api_key: bool
+
+
+def serve_policy(request: ServeRequest, progress: ProgressFn = no_progress) -> ServeResult:
+    """``s2r serve-policy``: build the policy a SPEC names and serve it until interrupted
+    (``KeyboardInterrupt``: the server stops, the policy is closed and this returns). Once the
+    server listens, one :class:`Progress` (stage ``"serve"``) says where, as ``message``."""
+    resources = PolicyResources(
+        expert_set=request.experts, config=request.config, device=request.device
+    )
+    policy = make_policy(request.policy, resources)
     try:
-        PolicyServer(
-            policy, host=host, port=port, max_message_bytes=max_message_bytes, api_key=api_key
-        ).serve_forever()
+        server = PolicyServer(
+            policy,
+            host=request.host,
+            port=request.port,
+            max_message_bytes=request.max_message_bytes,
+            api_key=request.api_key,
+        )
+        meta = server.metadata
+        name = str(meta.get("policy", request.policy))
+        server.start()
+        try:
+            progress(
+                Progress(
+                    "serve",
+                    0,
+                    None,
+                    message=f"serving {name} ({request.policy}) on {server.uri} "
+                    f"· action_dim {meta.get('action_dim')}, chunk_size {meta.get('chunk_size')} "
+                    f"· {'API key required' if server.requires_api_key else 'no API key'} "
+                    "· Ctrl-C to stop",
+                )
+            )
+            threading.Event().wait()  # until Ctrl-C
+        except KeyboardInterrupt:
+            pass
+        finally:
+            server.stop()
+        return ServeResult(server.uri, name, server.requires_api_key)
     finally:
         policy.close()

@@ -20,15 +20,16 @@ from collections.abc import Callable, Sequence
 from websockets.http11 import Request, Response
 from websockets.sync.server import ServerConnection
 
-from s2r_cli.errors import InputError
+from s2r_cli.errors import RequestError
 from s2r_cli.policy import protocol
 
 #: The server's log: refused connections are reported there.
 log = logging.getLogger("s2r_cli.policy.server")
 
 
-class ExposedServerError(InputError):
-    """A server on a non-loopback address was asked for without an API key."""
+class ExposedServerError(RequestError):
+    """A server on a non-loopback address was asked for without an API key (the message names
+    the request fields ``host`` and ``api_key``)."""
 
 
 def is_loopback(host: str) -> bool:
@@ -48,9 +49,9 @@ def check_exposure(host: str, api_key: str | None) -> None:
     """Refuse to serve on a non-loopback ``host`` without an API key (nothing is bound here)."""
     if api_key is None and not is_loopback(host):
         raise ExposedServerError(
-            f"--host {host!r} is not a loopback address: serving beyond this machine needs an "
-            f"API key (--api-key or {protocol.API_KEY_ENV}); expected 127.0.0.1, ::1 or localhost "
-            "without one"
+            f"{{host}} {host!r} is not a loopback address: serving beyond this machine needs an "
+            f"API key ({{api_key}} or {protocol.API_KEY_ENV}); expected 127.0.0.1, ::1 or "
+            "localhost without one"
         )
 
 

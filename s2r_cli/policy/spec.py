@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from s2r_cli.config import Config
-from s2r_cli.errors import InputError, choices
+from s2r_cli.errors import InputError, RequestError, choices
 from s2r_cli.policy.base import Policy
 
 
@@ -77,7 +77,7 @@ def scripted_options(spec: str, arg: str) -> tuple[float, int]:
             else:
                 raise ValueError
         except ValueError:
-            raise InputError(f"--policy {spec!r}: bad option {item!r}; {expected}") from None
+            raise RequestError(f"{{policy}} {spec!r}: bad option {item!r}; {expected}") from None
     return noise, seed
 
 
@@ -96,22 +96,25 @@ def parse_spec(spec: str) -> PolicySpec:
     if text.startswith("lerobot:"):
         folder = text[len("lerobot:") :]
         if not folder:
-            raise InputError(f"--policy {spec!r}: lerobot:DIR needs a checkpoint folder")
+            raise RequestError(f"{{policy}} {spec!r}: lerobot:DIR needs a checkpoint folder")
         return PolicySpec("lerobot", folder)
     if text.startswith(("ws://", "wss://")):
         rest = text.split("://", 1)[1]
         if not rest or rest.startswith(("/", ":")):
-            raise InputError(f"--policy {spec!r}: expected ws://HOST:PORT")
+            raise RequestError(f"{{policy}} {spec!r}: expected ws://HOST:PORT")
         return PolicySpec("ws", text)
-    raise InputError(f"--policy {spec!r}: unknown policy; valid forms are {choices(VALID_FORMS)}")
+    raise RequestError(
+        f"{{policy}} {spec!r}: unknown policy; valid forms are {choices(VALID_FORMS)}"
+    )
 
 
 def _build_expert(spec: PolicySpec, res: PolicyResources) -> Policy:
     from s2r_cli.policy.expert_policy import ExpertPolicy
 
     if res.expert_set is None:
-        raise InputError(
-            "--policy expert needs an expert set (the folder written by s2r generate-experts)"
+        raise RequestError(
+            "{policy} expert needs an expert set ({experts}: the folder written by "
+            "s2r generate-experts)"
         )
     return ExpertPolicy.from_expert_set(res.expert_set)
 

@@ -33,10 +33,11 @@ from typing import Any, Generic, Literal, Protocol, TypeVar
 import numpy as np
 
 from s2r_cli.backends.realtime import RealtimeViolation
-from s2r_cli.errors import InputError, S2RError
+from s2r_cli.errors import RequestError, S2RError
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.recording.writer import EpisodeRecorder
 from s2r_cli.rollout.runner import EpisodeRunner, episode_metadata
+from s2r_cli.storage.out_dir import OutMode, claim_out
 from s2r_cli.storage.session import INDEX_NAME, EpisodeEntry, Kind, Session
 
 INTERRUPTED = "interrupted (Ctrl-C)"
@@ -233,22 +234,36 @@ class SessionKey:
         )
 
 
-def refuse_unless_resume(out: Path, resume: bool, key: SessionKey) -> None:
-    """``--resume``, the same in every command: continue the session in ``out``. Without it, a
-    session there that already lists episodes is refused (one line, telling to pass it); one of
-    another experiment is refused either way. Creates nothing."""
-    if not (Path(out) / INDEX_NAME).is_file():
-        return
-    existing = key.create(out)  # on an existing index: only reads it and compares the experiment
-    if not resume and existing.entries:
-        n = len(existing.entries)
-        raise InputError(
-            f"--out {out}: holds a session ({key.kind}, {n} episode(s)); pass --resume to "
-            "continue it, or choose another --out"
-        )
-
-
-def open_session(out: Path, resume: bool, key: SessionKey) -> Session:
-    """The session in ``out``, new or continued under :func:`refuse_unless_resume`'s rule."""
-    refuse_unless_resume(out, resume, key)
+def claim_session(out: Path, key: SessionKey, *, resume: bool, overwrite: bool) -> Session:
+    """The session in ``out`` under the one ``--out`` policy
+    (:func:`~s2r_cli.storage.out_dir.claim_out`, marker ``session.json``): a folder that is not
+    empty is refused unless ``resume`` (continue the session there: one of another experiment
+    is refused) or ``overwrite`` (replace it, only if it is a session). A session that lists no
+    episode yet (a run stopped before its first) is continued without ``resume``: nothing of it
+    would be lost."""
+    _claim(Path(out), key, resume, overwrite, check_only=False)
     return key.create(out)
+
+
+def check_session(out: Path, key: SessionKey, *, resume: bool, overwrite: bool) -> None:
+    """What :func:`claim_session` would refuse, refused now, writing nothing (``evaluate``
+    checks before its policy loads or connects)."""
+    if resume and overwrite:
+        raise RequestError("{resume} and {overwrite} exclude each other")
+    if Path(out).exists():
+        _claim(Path(out), key, resume, overwrite, check_only=True)
+
+
+def _claim(out: Path, key: SessionKey, resume: bool, overwrite: bool, check_only: bool) -> None:
+    if not (resume or overwrite) and (out / INDEX_NAME).is_file():
+        resume = not Session.open(out).entries
+    mode = claim_out(
+        out,
+        marker=INDEX_NAME,
+        what="a session",
+        resume=resume,
+        overwrite=overwrite,
+        clear=not check_only,
+    )
+    if check_only and mode is OutMode.RESUME:
+        key.create(out)  # on an existing index: reads it and compares the experiment only

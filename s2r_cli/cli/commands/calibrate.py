@@ -8,18 +8,24 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from s2r_cli.backends.factory import BackendOptions, open_backend
-from s2r_cli.cli.common import CameraOpt, ConfigOpt, RobotIpOpt, SetOpt, build_config, console
-from s2r_cli.experts.expert_set import load_expert_set
-from s2r_cli.rollout.runner import EpisodeRunner
+from s2r_cli.cli.common import (
+    CameraOpt,
+    ConfigOpt,
+    RobotIpOpt,
+    SetOpt,
+    backend_option,
+    build_config,
+    console,
+    experts_option,
+)
+from s2r_cli.cli.progress import progress_bars
+from s2r_cli.rollout import CalibrateRequest, CalibrateResult, calibrate_episode
 
 
 def calibrate(
-    experts: Annotated[Path, typer.Option("--experts", "-e", help="Expert set folder.")],
+    experts: Annotated[Path, experts_option("Expert set folder.")],
     episode: Annotated[int, typer.Option("--episode", help="Episode id whose scene to reproduce.")],
-    backend: Annotated[
-        str, typer.Option("--backend", "-b", help="lab | fr3 (sim works too)")
-    ] = "lab",
+    backend: Annotated[str, backend_option("lab | fr3 (sim works too)")] = "lab",
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
     config: ConfigOpt = None,
@@ -36,18 +42,22 @@ def calibrate(
 
       s2r calibrate --experts experts --episode 0 --backend lab
     """
-    cfg = build_config(config, set_)
-    ep = load_expert_set(experts).load(episode, with_images=False)
-    console.print(
-        f"[bold]calibrating episode {episode}[/] ({ep.instruction}) on [bold]{backend}[/]"
+    request = CalibrateRequest(
+        experts=experts,
+        episode=episode,
+        backend=backend,
+        config=build_config(config, set_),
+        robot_ip=robot_ip,
+        camera=camera,
     )
-    bk = open_backend(backend, cfg, BackendOptions(robot_ip, camera))
-    try:
-        runner = EpisodeRunner(bk, cfg, lambda m: console.print(f"  {m}"))
-        result = runner.prepare(ep, guide=True).placements
-    finally:
-        bk.close()
-    table = Table(title="placements", title_justify="left")
+    console.print(f"[bold]calibrating episode {episode}[/] on [bold]{backend}[/]")
+    with progress_bars() as bars:
+        result = calibrate_episode(request, bars)
+    console.print(_placements(result))
+
+
+def _placements(result: CalibrateResult) -> Table:
+    table = Table(title=f"placements ({result.instruction})", title_justify="left")
     for col in ("object", "simulated x, y", "placed x, y", "error"):
         table.add_column(col, justify="right" if col != "object" else "left")
     for p in result.placements:
@@ -58,4 +68,4 @@ def calibrate(
         )
         err = "-" if p.error_m is None else f"{p.error_m * 100:.1f} cm"
         table.add_row(p.name, f"{p.T_base_sim[0]:.3f}, {p.T_base_sim[1]:.3f} m", placed, err)
-    console.print(table)
+    return table

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import statistics
 from pathlib import Path
 from typing import Annotated
 
@@ -10,54 +9,46 @@ import typer
 from rich.markup import escape
 from rich.table import Table
 
-from s2r_cli.backends.factory import BackendOptions
 from s2r_cli.cli.common import (
     CameraOpt,
     ConfigOpt,
-    EpisodeProgress,
+    DeviceOpt,
     RobotIpOpt,
+    SessionOverwriteOpt,
     SessionResumeOpt,
     SetOpt,
+    api_key_option,
+    backend_option,
     build_config,
     console,
+    experts_option,
     guide_option,
-    progress,
+    out_option,
+    policy_option,
 )
-from s2r_cli.evaluate.engine import EvaluationRequest, EvaluationSummary, evaluate_policy
+from s2r_cli.cli.progress import progress_bars
+from s2r_cli.evaluate.engine import EvaluateRequest, EvaluateResult, evaluate_policy
 from s2r_cli.evaluate.report import TaskSummary
-from s2r_cli.policy.protocol import API_KEY_ENV
 
 
 def evaluate(
     policy: Annotated[
-        str,
-        typer.Option(
-            "--policy",
-            "-p",
-            help="expert | scripted[:noise=M,seed=N] | lerobot:DIR | ws://HOST:PORT",
-            show_default=False,
-        ),
+        str, policy_option("expert | scripted[:noise=M,seed=N] | lerobot:DIR | ws://HOST:PORT")
     ],
-    out: Annotated[
-        Path,
-        typer.Option("--out", "-o", help="Session folder (runs/eval_NAME).", show_default=False),
-    ],
-    backend: Annotated[str, typer.Option("--backend", "-b", help="sim | lab | fr3")] = "lab",
+    out: Annotated[Path, out_option("Session folder (runs/eval_NAME).")],
+    backend: Annotated[str, backend_option()] = "lab",
     tasks: Annotated[
         str, typer.Option(help="'all' or comma-separated task names, e.g. push_left_red.")
     ] = "all",
-    trials: Annotated[int, typer.Option("--trials", "-n", help="Trials per task.")] = 5,
+    trials: Annotated[int, typer.Option("--trials", help="Trials per task.")] = 5,
     seed: Annotated[
         int, typer.Option(help="Scene seed: trial j of a task always gets the same scene.")
     ] = 0,
     experts: Annotated[
         Path | None,
-        typer.Option(
-            "--experts",
-            "-e",
-            help="Expert set: run its episodes' scenes instead of sampled ones "
-            "(required by --policy expert).",
-            show_default=False,
+        experts_option(
+            "Expert set: run its episodes' scenes instead of sampled ones "
+            "(required by --policy expert)."
         ),
     ] = None,
     stop_on_success: Annotated[
@@ -70,21 +61,13 @@ def evaluate(
         ),
     ] = None,
     guide: Annotated[bool | None, guide_option("guide on fr3 only")] = None,
-    device: Annotated[
-        str | None,
-        typer.Option(help="torch device of a lerobot: policy (cpu, cuda).", show_default=False),
-    ] = None,
+    device: DeviceOpt = None,
     api_key: Annotated[
         str | None,
-        typer.Option(
-            "--api-key",
-            envvar=API_KEY_ENV,
-            help="Key sent to a ws:// policy server as 'Authorization: Api-Key <key>'. Prefer "
-            "the environment variable: a command line is visible to other users.",
-            show_default=False,
-        ),
+        api_key_option("Key sent to a ws:// policy server as 'Authorization: Api-Key <key>'."),
     ] = None,
     resume: SessionResumeOpt = False,
+    overwrite: SessionOverwriteOpt = False,
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
     config: ConfigOpt = None,
@@ -100,7 +83,8 @@ def evaluate(
     safety.clip_policy_targets=true projects targets into the workspace box and above the table
     instead, as learned policies are often deployed; other bounds still refuse). Writes one bag per
     trial, session.json (kind evaluate) and evaluation.json (success rates, Wilson 95 % CI);
-    rerunning with --resume continues the session (finished trials skipped, aborted redone).
+    rerunning with --resume continues the session (finished trials skipped, aborted redone),
+    --overwrite replaces it.
 
     Examples:
 
@@ -114,7 +98,7 @@ def evaluate(
 
       s2r evaluate --policy expert --experts experts --backend sim --out runs/eval_expert
     """
-    request = EvaluationRequest(
+    request = EvaluateRequest(
         policy=policy,
         backend=backend,
         config=build_config(config, set_),
@@ -123,31 +107,27 @@ def evaluate(
         trials=trials,
         seed=seed,
         experts=experts,
-        options=BackendOptions(robot_ip, camera),
         stop_on_success=stop_on_success,
         guide=guide,
         device=device,
-        api_key=api_key or None,
+        api_key=api_key or None,  # an empty S2R_API_KEY is no key
         resume=resume,
+        overwrite=overwrite,
+        robot_ip=robot_ip,
+        camera=camera,
     )
-    with progress() as bar:
-        shown = EpisodeProgress(bar, "evaluate")
-        summary = evaluate_policy(
-            request,
-            on_event=shown.on_event,
-            on_trial=lambda r: shown.on_result(r.episode_id, r.status, f"trial {r.task}"),
-            on_start=shown.on_start,
-        )
-    console.print(_summary_table(summary))
-    _print_failures(summary)
+    with progress_bars() as bars:
+        result = evaluate_policy(request, bars)
+    console.print(_summary_table(result))
+    _print_failures(result)
     console.print(
-        f"session: [bold]{summary.session}[/] · report: {summary.report} ({summary.wall_s:.1f} s)",
+        f"session: [bold]{result.session}[/] · report: {result.report} ({result.wall_s:.1f} s)",
         highlight=False,
     )
-    if summary.pending:
+    if result.pending:
         console.print(
-            f"[yellow]{len(summary.pending)} trial(s) aborted "
-            f"({', '.join(map(str, summary.pending))}): run the same command with --resume to "
+            f"[yellow]{len(result.pending)} trial(s) aborted "
+            f"({', '.join(map(str, result.pending))}): run the same command with --resume to "
             "redo them[/]"
         )
 
@@ -158,39 +138,33 @@ def _rate(s: TaskSummary) -> tuple[str, str]:
     return f"{100 * s.rate:.0f}%", f"{100 * s.ci_low:.0f}–{100 * s.ci_high:.0f}%"
 
 
-def _summary_table(summary: EvaluationSummary) -> Table:
+def _summary_table(result: EvaluateResult) -> Table:
     table = Table(
-        title=f"evaluate {summary.policy} on {summary.backend} (seed {summary.seed}; "
+        title=f"evaluate {result.policy} on {result.backend} (seed {result.seed}; "
         "95 % CI: Wilson; chunks, motion: mean per trial; infer: median round trip)",
         title_justify="left",
     )
     table.add_column("task", justify="left", no_wrap=True)
     for col in ("ok/n", "rate", "95% CI", "chunks", "motion", "infer"):
         table.add_column(col, justify="right", no_wrap=True)
-    for s in (*summary.per_task, summary.overall):
-        rows = [r for r in summary.trials if s.task in ("all", r.task)]
-        chunks = [r.chunks for r in rows if r.chunks is not None]
-        motion = [r.entry.motion_s for r in rows if r.entry.motion_s is not None]
-        infer = [r.infer_ms_median for r in rows if r.infer_ms_median is not None]
+    for s in (*result.per_task, result.overall):
         rate, ci = _rate(s)
-        style = "bold" if s.task == "all" else ""
         table.add_row(
-            f"[{style}]{s.task}[/]" if style else s.task,
+            f"[bold]{s.task}[/]" if s.task == "all" else s.task,
             f"{s.successes}/{s.trials}",
             rate,
             ci,
-            f"{statistics.mean(chunks):.1f}" if chunks else "-",
-            f"{statistics.mean(motion):.1f} s" if motion else "-",
-            f"{statistics.median(infer):.1f} ms" if infer else "-",
+            "-" if s.mean_chunks is None else f"{s.mean_chunks:.1f}",
+            "-" if s.mean_motion_s is None else f"{s.mean_motion_s:.1f} s",
+            "-" if s.median_infer_ms is None else f"{s.median_infer_ms:.1f} ms",
         )
-    clipped = [r.record.clipped_targets for r in summary.trials if r.record is not None]
     table.caption = (
-        f"{len(summary.results)} trials run now, {len(summary.skipped)} skipped (already done)"
-        + (f"; {len(summary.pending)} still pending" if summary.pending else "")
+        f"{len(result.results)} trials run now, {len(result.skipped)} skipped (already done)"
+        + (f"; {len(result.pending)} still pending" if result.pending else "")
         + (
-            f"; {sum(clipped)} targets clipped into the envelope in "
-            f"{sum(c > 0 for c in clipped)} trials (safety.clip_policy_targets)"
-            if any(clipped)
+            f"; {result.clipped_targets} targets clipped into the envelope in "
+            f"{result.clipped_trials} trials (safety.clip_policy_targets)"
+            if result.clipped_targets
             else ""
         )
     )
@@ -198,13 +172,13 @@ def _summary_table(summary: EvaluationSummary) -> Table:
     return table
 
 
-def _print_failures(summary: EvaluationSummary, most: int = 5) -> None:
+def _print_failures(result: EvaluateResult, most: int = 5) -> None:
     """The reasons of this run's trials that did not succeed, whole (wrapped, never cut), under
     the table."""
-    failures = [r for r in summary.results if r.status != "success"]
+    failures = result.failures
     for r in failures[:most]:
         console.print(
             f"  trial {r.episode_id} ({r.task}) {r.status}: {escape(r.reason)}", highlight=False
         )
     if len(failures) > most:
-        console.print(f"  ... {len(failures) - most} more in {summary.session}/session.json")
+        console.print(f"  ... {len(failures) - most} more in {result.session}/session.json")

@@ -6,41 +6,45 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.console import JustifyMethod
 
-from s2r_cli.backends.factory import BackendOptions
 from s2r_cli.cli.common import (
     CameraOpt,
     ConfigOpt,
-    EpisodeProgress,
     RobotIpOpt,
+    SessionOverwriteOpt,
     SessionResumeOpt,
     SetOpt,
+    backend_option,
     build_config,
     console,
+    experts_option,
     guide_option,
+    out_option,
     print_results,
-    progress,
 )
-from s2r_cli.rollout.replay import ReplaySummary, replay_session
-from s2r_cli.storage.session import Session
+from s2r_cli.cli.progress import progress_bars
+from s2r_cli.rollout import ReplayRequest, ReplayResult, replay_session
 
 STATUS_STYLE = {"success": "green", "failure": "red", "aborted": "yellow"}
 
 
 def replay(
-    experts: Annotated[Path, typer.Option("--experts", "-e", help="Expert set folder.")],
-    out: Annotated[Path, typer.Option("--out", "-o", help="Session folder (runs/NAME).")],
-    backend: Annotated[str, typer.Option("--backend", "-b", help="sim | lab | fr3")] = "lab",
+    experts: Annotated[Path, experts_option("Expert set folder.")],
+    out: Annotated[Path, out_option("Session folder (runs/NAME).")],
+    backend: Annotated[str, backend_option()] = "lab",
     episodes: Annotated[str | None, typer.Option(help="Episode ids: all, 3, 0-7, 0,2,5-6.")] = None,
     guide: Annotated[bool, guide_option("guide")] = True,
     dry_run: Annotated[
         bool,
         typer.Option(
             "--dry-run",
-            help="Check every episode against the safety envelope and print the plan; move nothing.",
+            help="Check every episode against the safety envelope and print the plan; "
+            "move nothing.",
         ),
     ] = False,
     resume: SessionResumeOpt = False,
+    overwrite: SessionOverwriteOpt = False,
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
     config: ConfigOpt = None,
@@ -51,7 +55,8 @@ def replay(
     Per episode: place the objects where the expert had them (pointer guide; --no-guide: by the
     world directly), go to the expert's initial joints, replay its chunks chained on targets,
     label success, save. Ctrl-C stops the motion, closes the bag and marks the episode aborted;
-    rerunning with --resume skips finished episodes and redoes aborted ones.
+    rerunning with --resume skips finished episodes and redoes aborted ones, and --overwrite
+    replaces the session (a folder that holds something else is never replaced).
 
     Examples:
 
@@ -63,46 +68,68 @@ def replay(
 
       s2r replay --experts experts --backend fr3 --robot-ip 172.16.0.2 --camera 0 --out runs/real_01
     """
-    cfg = build_config(config, set_)
-    with progress() as bar:
-        shown = EpisodeProgress(bar, "replay")
-        summary = replay_session(
-            experts, out, backend, cfg, episodes, calibrate=guide, dry_run=dry_run,
-            resume=resume, options=BackendOptions(robot_ip, camera), on_event=shown.on_event,
-            on_episode=lambda e: shown.on_result(e.episode_id, e.status), on_start=shown.on_start,
-        )  # fmt: skip
-    if dry_run:
+    request = ReplayRequest(
+        experts=experts,
+        out=out,
+        backend=backend,
+        config=build_config(config, set_),
+        episodes=episodes,
+        guide=guide,
+        dry_run=dry_run,
+        resume=resume,
+        overwrite=overwrite,
+        robot_ip=robot_ip,
+        camera=camera,
+    )
+    with progress_bars() as bars:
+        result = replay_session(request, bars)
+    if result.dry_run:
+        for p in result.planned:
+            console.print(
+                f"  episode {p.episode_id} ({p.task}): {p.actions} actions, {p.waypoints} "
+                f"waypoints, {p.gripper_changes} gripper changes: within the envelope",
+                highlight=False,
+            )
         console.print(
             "[green]dry run: every episode is within the safety envelope; nothing moved[/]"
         )
         return
-    _print_summary(summary)
-    aborted = [e.episode_id for e in summary.results if e.status == "aborted"]
-    if aborted:
+    _print_summary(result)
+    if result.aborted:
         console.print(
-            f"[yellow]{len(aborted)} episode(s) aborted ({', '.join(map(str, aborted))}): "
+            f"[yellow]{len(result.aborted)} episode(s) aborted "
+            f"({', '.join(map(str, result.aborted))}): "
             "run the same command with --resume to redo them[/]"
         )
 
 
-def _print_summary(summary: ReplaySummary) -> None:
-    session = Session.open(summary.session)
+def _print_summary(result: ReplayResult) -> None:
     rows = []
-    for i, e in sorted(session.entries.items()):
+    for e in result.entries:
         style = STATUS_STYLE.get(e.status, "")
+        error = e.placement_error_m
         cells = (
-            str(i), e.task, f"[{style}]{e.status}[/]",
-            "-" if e.placement_error_m is None else f"{e.placement_error_m * 100:.1f} cm",
+            str(e.episode_id),
+            e.task,
+            f"[{style}]{e.status}[/]",
+            "-" if error is None else f"{error * 100:.1f} cm",
             "-" if e.motion_s is None else f"{e.motion_s:.1f} s",
             "-" if e.duration_s is None else f"{e.duration_s:.1f} s",
-        )  # fmt: skip
+        )
         rows.append((cells, e.reason))
-    c = session.summary()
+    c = result.counts
+    columns: list[tuple[str, JustifyMethod]] = [
+        ("episode", "right"),
+        ("task", "left"),
+        ("status", "left"),
+        ("placement error", "right"),
+        ("motion", "right"),
+        ("wall", "right"),
+    ]
     print_results(
-        f"replay session {summary.session}",
-        [("episode", "right"), ("task", "left"), ("status", "left"),
-         ("placement error", "right"), ("motion", "right"), ("wall", "right")],
+        f"replay session {result.session}",
+        columns,
         rows,
         caption=f"{c['success']} success, {c['failure']} failure, {c['aborted']} aborted; "
-        f"{len(summary.skipped)} skipped (already done)",
-    )  # fmt: skip
+        f"{len(result.skipped)} skipped (already done)",
+    )

@@ -3,53 +3,45 @@
 from __future__ import annotations
 
 import signal
-import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
 from typing import Annotated
 
 import typer
 
-from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console
-from s2r_cli.policy.protocol import API_KEY_ENV, check_api_key
-from s2r_cli.policy.server import DEFAULT_HOST, DEFAULT_PORT, PolicyServer, check_exposure
-from s2r_cli.policy.spec import PolicyResources, make_policy
+from s2r_cli.cli.common import (
+    ConfigOpt,
+    DeviceOpt,
+    SetOpt,
+    api_key_option,
+    build_config,
+    console,
+    experts_option,
+    policy_option,
+)
+from s2r_cli.policy.server import DEFAULT_HOST, DEFAULT_PORT, ServeRequest
+from s2r_cli.policy.server import serve_policy as run_server
+from s2r_cli.progress import Progress
 
 
 def serve_policy(
     policy: Annotated[
-        str,
-        typer.Option(
-            "--policy",
-            "-p",
-            help="expert | scripted | lerobot:DIR | ws://HOST:PORT (a relay)",
-            show_default=False,
-        ),
+        str, policy_option("expert | scripted | lerobot:DIR | ws://HOST:PORT (a relay)")
     ],
     host: Annotated[
         str,
         typer.Option(help="Address to bind; anything but loopback (e.g. 0.0.0.0) needs --api-key."),
     ] = DEFAULT_HOST,
     port: Annotated[int, typer.Option(help="TCP port (0: any free port, printed).")] = DEFAULT_PORT,
-    experts: Annotated[
-        Path | None,
-        typer.Option(
-            "--experts", "-e", help="Expert set (for --policy expert).", show_default=False
-        ),
-    ] = None,
-    device: Annotated[
-        str | None,
-        typer.Option(help="torch device of a lerobot: policy (cpu, cuda).", show_default=False),
-    ] = None,
+    experts: Annotated[Path | None, experts_option("Expert set (for --policy expert).")] = None,
+    device: DeviceOpt = None,
     api_key: Annotated[
         str | None,
-        typer.Option(
-            "--api-key",
-            envvar=API_KEY_ENV,
-            help="Key every client must send as 'Authorization: Api-Key <key>' (openpi's header); "
-            "required off loopback. Prefer the environment variable: a command line is visible "
-            "to other users.",
-            show_default=False,
+        api_key_option(
+            "Key every client must send as 'Authorization: Api-Key <key>' (openpi's header); "
+            "required off loopback."
         ),
     ] = None,
     max_message_mb: Annotated[
@@ -76,45 +68,33 @@ def serve_policy(
 
       s2r serve-policy --policy expert --experts experts --port 0
     """
-    cfg = build_config(config, set_)
-    if max_message_mb <= 0:
-        from s2r_cli.errors import InputError
+    request = ServeRequest(
+        policy=policy,
+        host=host,
+        port=port,
+        experts=experts,
+        device=device,
+        api_key=api_key,
+        max_message_mb=max_message_mb,
+        config=build_config(config, set_),
+    )  # refused before the policy loads or anything binds
+    with _sigterm_as_interrupt():  # docker stop / systemd: same as Ctrl-C
+        run_server(request, _print_message)
+    console.print("stopped", highlight=False)
 
-        raise InputError(f"--max-message-mb {max_message_mb}: expected a positive size")
-    key = api_key or None  # an empty S2R_API_KEY is no key
-    if key is not None:
-        check_api_key(key, f"--api-key / {API_KEY_ENV}")
-    check_exposure(host, key)  # before the policy loads or anything binds
-    model = make_policy(policy, PolicyResources(expert_set=experts, config=cfg, device=device))
+
+def _print_message(p: Progress) -> None:
+    if p.message:
+        console.print(p.message, highlight=False)
+
+
+@contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
-        server = PolicyServer(
-            model,
-            host=host,
-            port=port,
-            max_message_bytes=int(max_message_mb * 1024 * 1024),
-            api_key=key,
-        )
-        server.start()
-        previous = signal.signal(
-            signal.SIGTERM, _interrupt
-        )  # docker stop / systemd: same as Ctrl-C
-        try:
-            meta = server.metadata
-            console.print(
-                f"serving [bold]{meta.get('policy', policy)}[/] ({policy}) on [bold]{server.uri}[/] "
-                f"· action_dim {meta.get('action_dim')}, chunk_size {meta.get('chunk_size')} "
-                f"· {'API key required' if server.requires_api_key else 'no API key'} "
-                "· Ctrl-C to stop",
-                highlight=False,
-            )
-            threading.Event().wait()  # until Ctrl-C
-        except KeyboardInterrupt:
-            console.print("stopped", highlight=False)
-        finally:
-            signal.signal(signal.SIGTERM, previous)
-            server.stop()
+        yield
     finally:
-        model.close()
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> None:

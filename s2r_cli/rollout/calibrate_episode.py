@@ -1,0 +1,86 @@
+"""``s2r calibrate``: one expert episode's scene set with the robot as a Cartesian pointer.
+
+The backend is opened, the arm lifted clear, the gripper opened, every object of the episode
+placed with the pointer guide (:func:`s2r_cli.rollout.calibrate.calibrate_scene`) and the arm
+brought to the expert's initial joints (:meth:`EpisodeRunner.prepare`); then the backend is
+closed. Nothing is recorded: this is the guide on its own, to try a cell before a replay.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from s2r_cli.backends.factory import BACKENDS, BackendOptions, open_backend
+from s2r_cli.config import Config
+from s2r_cli.errors import RequestError, choices
+from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.progress import Progress, ProgressFn, no_progress
+from s2r_cli.rollout.calibrate import CalibrationResult, ObjectPlacement
+from s2r_cli.rollout.runner import EpisodeRunner
+
+__all__ = ["CalibrateRequest", "CalibrateResult", "ObjectPlacement", "calibrate_episode"]
+
+
+@dataclass(frozen=True)
+class CalibrateRequest:
+    """What ``s2r calibrate`` is asked (one field per CLI option, named as it): the scene of
+    ``episode`` of the expert set ``experts``, on ``backend``."""
+
+    experts: Path
+    episode: int
+    backend: str = "lab"
+    config: Config = field(default_factory=Config)
+    robot_ip: str | None = None
+    camera: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.backend not in BACKENDS:
+            raise RequestError(f"{{backend}} {self.backend!r}: expected {choices(BACKENDS)}")
+        object.__setattr__(self, "experts", Path(self.experts))
+
+
+@dataclass(frozen=True)
+class CalibrateResult:
+    """The episode's ``instruction`` and every object's placement (simulated and, where
+    measured, true pose)."""
+
+    episode: int
+    instruction: str
+    backend: str
+    placements: tuple[ObjectPlacement, ...]
+
+    @property
+    def max_error_m(self) -> float | None:
+        return CalibrationResult(self.placements).max_error_m
+
+
+def calibrate_episode(
+    request: CalibrateRequest, progress: ProgressFn = no_progress
+) -> CalibrateResult:
+    """Set the scene of ``request.episode`` with the pointer guide; every step of the guide is
+    a :class:`Progress` message (stage ``"calibrate"``)."""
+    experts = load_expert_set(request.experts)
+    if request.episode not in experts.episode_ids:
+        ids = experts.episode_ids
+        raise RequestError(
+            f"{{episode}} {request.episode}: not in the expert set (it holds {len(ids)} "
+            f"episodes, ids {ids[0] if ids else None}..{ids[-1] if ids else None})"
+        )
+    ep = experts.load(request.episode, with_images=False)
+    progress(Progress("calibrate", 0, 1, f"episode {request.episode} ({ep.instruction})"))
+    backend = open_backend(
+        request.backend, request.config, BackendOptions(request.robot_ip, request.camera)
+    )
+    try:
+
+        def say(message: str) -> None:
+            progress(Progress("calibrate", 0, 1, message=message))
+
+        setup = EpisodeRunner(backend, request.config, say).prepare(ep, guide=True)
+    finally:
+        backend.close()
+    progress(Progress("calibrate", 1, 1, "placed"))
+    return CalibrateResult(
+        request.episode, ep.instruction, request.backend, setup.placements.placements
+    )

@@ -115,7 +115,12 @@ def test_output_folder_holding_a_replay_is_refused(tmp_path: Path) -> None:
     out.mkdir()
     (out / "notes.txt").write_text("mine")
     result = run("evaluate", "--policy", "scripted", "--backend", "sim", "--out", str(out))
-    assert result.exit_code == 1 and "folder holds files but no session.json" in result.output
+    assert result.exit_code == 1 and "folder is not empty; pass --resume" in result.output
+    args = ("evaluate", "--policy", "scripted", "--backend", "sim", "--out", str(out))
+    for flag in ("--resume", "--overwrite"):  # neither takes a folder that is not a session
+        result = run(*args, flag)
+        assert result.exit_code == 1 and "(no session.json there)" in result.output, flag
+    assert (out / "notes.txt").read_text() == "mine"
 
 
 # --- serve-policy in a subprocess --------------------------------------------------------------
@@ -252,7 +257,7 @@ def test_failure_reasons_are_whole_at_80_columns(
 ) -> None:
     """The reasons of failed trials are printed whole under the table (wrapped, never cut)."""
     import s2r_cli.cli.commands.evaluate as command
-    from s2r_cli.evaluate.engine import EvaluationSummary
+    from s2r_cli.evaluate.engine import EvaluateResult
     from s2r_cli.evaluate.report import EvaluatedTrial, TaskSummary, TrialRecord
     from s2r_cli.storage.session import EpisodeEntry
 
@@ -267,7 +272,7 @@ def test_failure_reasons_are_whole_at_80_columns(
     trial = EvaluatedTrial(entry, TrialRecord(episode_id=0, trial=0, stop="envelope", chunks=3,
                                               infer_ms_median=12.5))  # fmt: skip
     per_task = TaskSummary.of("push_left_red", [trial])
-    summary = EvaluationSummary(
+    summary = EvaluateResult(
         session=tmp_path, report=tmp_path / "evaluation.json", policy="ws://gpu-box:8000",
         backend="lab", seed=0, per_task=(per_task,), overall=TaskSummary.of("all", [trial]),
         results=(trial,), trials=(trial,), skipped=(), pending=(), wall_s=1.0,

@@ -631,12 +631,11 @@ def test_partial_episode_is_discarded_not_encoded_into_the_next(tmp_path: Path) 
 def generated_experts(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real expert set from ``generate_expert_set`` (PyBullet), with images, 64x64 camera."""
     from s2r_cli.config import load_config
-    from s2r_cli.experts.generate import generate_expert_set
-    from s2r_cli.tasks import parse_tasks
+    from s2r_cli.experts.generate import GenerateRequest, generate_expert_set
 
     out = tmp_path_factory.mktemp("gen") / "experts"
     cfg = load_config(overrides=["camera.width=64", "camera.height=64"])
-    generate_expert_set(out, cfg, parse_tasks("push_left_red"), 1, 0, images=True)
+    generate_expert_set(GenerateRequest(out, cfg, "push_left_red", 1, 0, images=True))
     return out
 
 
@@ -657,11 +656,11 @@ def test_generated_expert_set_exports_and_matches(generated_experts: Path, tmp_p
 @pytest.mark.slow
 def test_sim_replay_session_exports_and_matches(generated_experts: Path, tmp_path: Path) -> None:
     from s2r_cli.config import load_config
-    from s2r_cli.rollout.replay import replay_session
+    from s2r_cli.rollout import ReplayRequest, replay_session
 
     cfg = load_config(overrides=["camera.width=64", "camera.height=64"])
     session = tmp_path / "runs" / "sim"
-    replay_session(generated_experts, session, "sim", cfg, calibrate=False)
+    replay_session(ReplayRequest(generated_experts, session, "sim", cfg, guide=False))
     out = tmp_path / "real"
     summary = export_lerobot(session, out, "local/real")
     bags = sorted((session / "bags").iterdir())
@@ -704,13 +703,13 @@ class _RefusedFirstTrial:
 
 def test_trial_stopped_at_chunk_0_is_a_skipped_zero_frame_episode(tmp_path: Path) -> None:
     from s2r_cli.config import load_config
-    from s2r_cli.evaluate.engine import EvaluationRequest, evaluate_policy
+    from s2r_cli.evaluate.engine import EvaluateRequest, evaluate_policy
     from s2r_cli.recording.reader import read_episode_bag
     from s2r_cli.storage.session import Session
 
     cfg = load_config(overrides=["camera.width=64", "camera.height=64"])
     run = tmp_path / "runs" / "eval"
-    request = EvaluationRequest(_RefusedFirstTrial(), "sim", cfg, run, "push_left_red", 2)
+    request = EvaluateRequest(_RefusedFirstTrial(), "sim", cfg, run, "push_left_red", 2)
     summary = evaluate_policy(request)
     assert [(r.episode_id, r.status, r.chunks) for r in summary.results] == [
         (0, "failure", 0),

@@ -119,3 +119,47 @@ def test_the_repository_refers_to_nothing_outside_it():
         text = (REPO / name).read_text(encoding="utf-8")
         hits += [f"{name}:{i}" for i, ln in enumerate(text.splitlines(), 1) if pattern.search(ln)]
     assert hits == []
+
+
+#: The engine packages the CLI reaches only through their entry points: a command may import
+#: the package itself (``from s2r_cli.rollout import replay_session``), and only names its
+#: ``__all__`` lists; never a module inside it (the runner, the drivers, a backend class).
+THROUGH_ENTRY_POINTS = ("s2r_cli.backends", "s2r_cli.rollout")
+
+
+def public_names(package: str) -> set[str]:
+    """The ``__all__`` of ``package``'s ``__init__.py``, read without importing it."""
+    init = PKG.joinpath(*package.split(".")[1:], "__init__.py")
+    for node in ast.parse(init.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets
+        ):
+            return set(ast.literal_eval(node.value))
+    return set()
+
+
+def test_commands_reach_backends_and_rollouts_only_through_entry_points():
+    wrong = []
+    for path in sorted((PKG / "cli" / "commands").glob("*.py")):
+        where = path.relative_to(REPO)
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):  # functions too
+            if isinstance(node, ast.Import):
+                wrong += [
+                    f"{where}: import {a.name}"
+                    for a in node.names
+                    if a.name.startswith(THROUGH_ENTRY_POINTS)
+                ]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                module = node.module
+                if not module.startswith(THROUGH_ENTRY_POINTS):
+                    continue
+                if module not in THROUGH_ENTRY_POINTS:
+                    wrong.append(f"{where}: from {module} import ...")
+                    continue
+                public = public_names(module)
+                wrong += [
+                    f"{where}: {a.name} is not in {module}.__all__"
+                    for a in node.names
+                    if a.name not in public
+                ]
+    assert wrong == []

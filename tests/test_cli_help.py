@@ -135,3 +135,58 @@ def test_help_text_joins_prose_and_keeps_examples() -> None:
 
 def test_help_text_of_nothing_is_empty() -> None:
     assert help_text(None) == ""
+
+
+# --- one vocabulary: what a flag means is the same in every command ----------------------------
+
+#: The commands that run the pipeline: all of them take ``--config``/``--set``.
+PIPELINE = {
+    "generate-experts",
+    "calibrate",
+    "replay",
+    "evaluate",
+    "serve-policy",
+    "export-lerobot",
+    "gap-report",
+    "identify",
+    "rank-agreement",
+}
+
+
+def _options(command: str) -> list[tuple[str, list[str]]]:
+    """``(param name, its flags)`` of each option of ``command`` (``--x/--no-x`` both)."""
+    cmd = get_command(app).commands[command]  # type: ignore[attr-defined]
+    return [
+        (p.name or "", [*p.opts, *p.secondary_opts])
+        for p in cmd.params
+        if p.param_type_name == "option"
+    ]
+
+
+def test_a_short_flag_means_one_long_flag_in_every_command() -> None:
+    meaning: dict[str, dict[str, list[str]]] = {}
+    for command in COMMANDS:
+        for _, flags in _options(command):
+            longs = [f for f in flags if f.startswith("--")]
+            for short in (f for f in flags if not f.startswith("--")):
+                meaning.setdefault(short, {}).setdefault(longs[0], []).append(command)
+    ambiguous = {s: m for s, m in meaning.items() if len(m) > 1}
+    assert ambiguous == {}
+
+
+def test_a_long_flag_sets_the_parameter_of_its_name() -> None:
+    """Engine errors name request fields, rendered as the flags whose parameter has the field's
+    name (``S2RGroup``): ``--dry-run`` is ``dry_run``, ``--set`` is ``set_``."""
+    wrong = []
+    for command in COMMANDS:
+        for name, flags in _options(command):
+            longs = [f for f in flags if f.startswith("--") and not f.startswith("--no-")]
+            if longs and longs[0][2:].replace("-", "_") not in (name, name.rstrip("_")):
+                wrong.append(f"{command} {longs[0]} -> {name}")
+    assert wrong == []
+
+
+@pytest.mark.parametrize("command", sorted(PIPELINE & set(COMMANDS)))
+def test_every_pipeline_command_takes_config_and_set(command: str) -> None:
+    flags = {f for _, fs in _options(command) for f in fs}
+    assert {"--config", "-c", "--set", "-s"} <= flags

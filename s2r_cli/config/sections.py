@@ -26,8 +26,14 @@ class RobotConfig(_Section):
     tcp_offset_m: float = Field(0.1034, gt=0, description="hand TCP along flange z")
     tcp_yaw_rad: float = -math.pi / 4
     ready_q_rad: tuple[float, float, float, float, float, float, float] = (
-        0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 4,
-    )  # fmt: skip
+        0.0,
+        -math.pi / 4,
+        0.0,
+        -3 * math.pi / 4,
+        0.0,
+        math.pi / 2,
+        math.pi / 4,
+    )
     gripper_open_width_m: float = Field(0.08, ge=0, le=0.08)
     gripper_closed_width_m: float = Field(0.0, ge=0, le=0.08)
     gripper_force_n: float = Field(20.0, gt=0)

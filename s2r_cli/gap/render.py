@@ -80,9 +80,14 @@ def decomposition_rows(report: GapReport) -> list[list[str]]:
         rows.append(["", "real replay (total gap)", *(cell(total.phase(p), n) for p in PHASES)])
         rows.append(["", "difference (paired)", *(cell(diff.phase(p), n) for p in PHASES)])
     rows.append(
-        ["Task success", "sim replay / real replay", "—", "—",
-         f"{success_cell(d.baseline.success)} / {success_cell(d.total.success)}"]
-    )  # fmt: skip
+        [
+            "Task success",
+            "sim replay / real replay",
+            "—",
+            "—",
+            f"{success_cell(d.baseline.success)} / {success_cell(d.total.success)}",
+        ]
+    )
     return rows
 
 
@@ -104,7 +109,15 @@ def task_rows(report: GapReport) -> list[list[str]]:
     return rows
 
 
-TASK_HEADER = ["Task", "N", "Fréchet full (cm)", "Deviation full (cm)", "Deviation contact (cm)", "Success", "Cube final xy error (cm)"]  # fmt: skip
+TASK_HEADER = [
+    "Task",
+    "N",
+    "Fréchet full (cm)",
+    "Deviation full (cm)",
+    "Deviation contact (cm)",
+    "Success",
+    "Cube final xy error (cm)",
+]
 DECOMPOSITION_HEADER = ["Metric", "Path measured", "Reaching", "Contact", "Full"]
 
 

@@ -263,11 +263,18 @@ def markdown(report: GapReport, figures: Mapping[str, Path], out_dir: Path) -> s
         if "placement" in figures:
             L += [f"![placement]({figures['placement'].relative_to(out_dir).as_posix()})", ""]
     if report.excluded:
-        L += ["## Excluded episodes", "", markdown_table(
-            ["Episode", "Task", "Outcome", "Reason"],
-            [[str(x.episode_id) if x.episode_id is not None else "—", x.task or "—",
-              {True: "success", False: "failure", None: "unknown"}[x.success], x.reason] for x in report.excluded],
-        ), ""]  # fmt: skip
+        outcome = {True: "success", False: "failure", None: "unknown"}
+        excluded = [
+            [
+                "—" if x.episode_id is None else str(x.episode_id),
+                x.task or "—",
+                outcome[x.success],
+                x.reason,
+            ]
+            for x in report.excluded
+        ]
+        header = ["Episode", "Task", "Outcome", "Reason"]
+        L += ["## Excluded episodes", "", markdown_table(header, excluded), ""]
     L += [
         "## Definitions",
         "",

@@ -87,16 +87,27 @@ class PhysicsReplayer:
             qk, dqk = q[k].tolist(), dq[k].tolist()
             hw, dhw = float(half_width[k]), float(dw[k])
             p.resetJointStatesMultiDof(
-                robot, joints, targetValues=[[v] for v in (*qk, hw, hw)],
-                targetVelocities=[[v] for v in (*dqk, dhw, dhw)], physicsClientId=cid,
-            )  # fmt: skip
-            p.setJointMotorControlArray(
-                robot, arm, p.VELOCITY_CONTROL, targetVelocities=dqk, forces=arm_forces,
+                robot,
+                joints,
+                targetValues=[[v] for v in (*qk, hw, hw)],
+                targetVelocities=[[v] for v in (*dqk, dhw, dhw)],
                 physicsClientId=cid,
-            )  # fmt: skip
+            )
             p.setJointMotorControlArray(
-                robot, fingers, p.VELOCITY_CONTROL, targetVelocities=[float(dw[k])] * len(fingers),
-                forces=finger_forces, physicsClientId=cid,
-            )  # fmt: skip
+                robot,
+                arm,
+                p.VELOCITY_CONTROL,
+                targetVelocities=dqk,
+                forces=arm_forces,
+                physicsClientId=cid,
+            )
+            p.setJointMotorControlArray(
+                robot,
+                fingers,
+                p.VELOCITY_CONTROL,
+                targetVelocities=[float(dw[k])] * len(fingers),
+                forces=finger_forces,
+                physicsClientId=cid,
+            )
             p.stepSimulation(physicsClientId=cid)
         return out

@@ -224,9 +224,14 @@ class Study:
             for number, errors, sim_s in workers.map_unordered(_simulate, items):
                 u = us_by_n[number]
                 trial = Trial(
-                    number, g, tuple(float(x) for x in u), self.space.values(u),
-                    objective_m(list(errors)), errors, sim_s,
-                )  # fmt: skip
+                    number,
+                    g,
+                    tuple(float(x) for x in u),
+                    self.space.values(u),
+                    objective_m(list(errors)),
+                    errors,
+                    sim_s,
+                )
                 log.write(json.dumps(asdict(trial)) + "\n")
                 log.flush()
                 self.trials[number] = trial

@@ -42,18 +42,17 @@ from s2r_cli.backends.base import RobotState, StateListener, WaypointHook
 from s2r_cli.backends.clock import Clock, WallClock
 from s2r_cli.backends.franky.config import FrankyDriverConfig, FrankyLimits
 from s2r_cli.backends.franky.connect import open_robot
+from s2r_cli.backends.franky.motions import cartesian_motion, joint_motion
 from s2r_cli.backends.franky.waypoint_timing import (
     WaypointProgress,
     align_feature,
     cartesian_features,
-    cartesian_twists,
-    joint_velocities,
 )
 from s2r_cli.backends.realtime import RealtimeViolation
 from s2r_cli.errors import BackendError
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.kinematics import FR3Kinematics, check_joint_limits
-from s2r_cli.geometry.pose import check_pose, quat_angle, quat_rotate
+from s2r_cli.geometry.pose import check_pose, quat_angle
 
 
 class MotionAborted(BackendError):
@@ -186,26 +185,17 @@ class FrankyDriver:
         # the FR3 limits first, before the robot is touched (this driver moves a real FR3)
         path = check_joint_limits(q_path_rad, f"{self.name} move_joints")
         self._check_open()
-        f, c = self._franky, self.config
         Q = np.vstack([self._commanded_q()[None], path])
-        if c.blend:
-            V = joint_velocities(
-                Q, self.limits.joint_v, self.limits.joint_a, self._dynamics_factor,
-                c.blend_speed_fraction, c.blend_accel_fraction,
-            )  # fmt: skip
-        else:
-            V = np.zeros_like(path)
-        motion = f.JointWaypointMotion(
-            [
-                f.JointWaypoint(f.JointState(q, v), f.ReferenceType.Absolute)
-                for q, v in zip(path, V, strict=True)
-            ]
-        )
+        motion = joint_motion(self._franky, Q, self.limits, self._dynamics_factor, self.config)
         progress = WaypointProgress(Q)
         self._run(
-            motion, listener, f"joint path of {len(path)} waypoints", on_waypoint, len(path),
+            motion,
+            listener,
+            f"joint path of {len(path)} waypoints",
+            on_waypoint,
+            len(path),
             lambda q_d: progress.update(q_d),
-        )  # fmt: skip
+        )
 
     def move_cartesian(
         self,
@@ -219,23 +209,10 @@ class FrankyDriver:
             raise BackendError(
                 f"move_cartesian: expected an (N, 7) pose path, got shape {poses.shape}"
             )
-        f, c, lim = self._franky, self.config, self.limits
         P = np.vstack([self._kin.fk(self._commanded_q())[None], poses])
-        if c.blend:
-            tw = cartesian_twists(
-                P, lim.lin_v, lim.lin_a, lim.rot_v, lim.rot_a, self._dynamics_factor,
-                c.blend_speed_fraction, c.blend_accel_fraction,
-            )  # fmt: skip
-        else:
-            tw = np.zeros((len(poses), 6))
-        r_tcp_ee = np.asarray(self._tcp_T_EE.translation, dtype=np.float64)
-        waypoints = []
-        for p, v in zip(poses, tw, strict=True):
-            T_base_ee = f.Affine(p[:3], p[3:]) * self._tcp_T_EE
-            # the EE frame point moves with v + w x r (r: TCP -> EE, in the base frame)
-            v_ee = v[:3] + np.cross(v[3:], quat_rotate(p[3:], r_tcp_ee))
-            target = f.CartesianState(f.RobotPose(T_base_ee), f.RobotVelocity(f.Twist(v_ee, v[3:])))
-            waypoints.append(f.CartesianWaypoint(target, f.ReferenceType.Absolute))
+        motion = cartesian_motion(
+            self._franky, P, self.limits, self._dynamics_factor, self.config, self._tcp_T_EE
+        )
         features = cartesian_features(P)
         progress = WaypointProgress(features)
 
@@ -244,9 +221,13 @@ class FrankyDriver:
             return progress.update(align_feature(self._kin_hooks.fk(q_d), ref))
 
         self._run(
-            f.CartesianWaypointMotion(waypoints), listener,
-            f"Cartesian path of {len(poses)} waypoints", on_waypoint, len(poses), where,
-        )  # fmt: skip
+            motion,
+            listener,
+            f"Cartesian path of {len(poses)} waypoints",
+            on_waypoint,
+            len(poses),
+            where,
+        )
 
     def _run(
         self,

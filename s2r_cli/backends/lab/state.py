@@ -19,16 +19,48 @@ from s2r_cli.geometry.arrays import F64
 
 #: The robot state's float32 fields in franky-sim's wire order (``FrankaRobotState.pack_state``).
 STATE_FLOATS: tuple[tuple[str, int], ...] = (
-    ("O_T_EE", 16), ("O_T_EE_d", 16), ("F_T_EE", 16), ("EE_T_K", 16), ("F_T_NE", 16),
-    ("NE_T_EE", 16), ("m_ee", 1), ("I_ee", 9), ("F_x_Cee", 3), ("m_load", 1), ("I_load", 9),
-    ("F_x_Cload", 3), ("elbow", 2), ("elbow_d", 2), ("tau_J", 7), ("tau_J_d", 7),
-    ("dtau_J", 7), ("q", 7), ("q_d", 7), ("dq", 7), ("dq_d", 7), ("ddq_d", 7),
-    ("joint_contact", 7), ("cartesian_contact", 6), ("joint_collision", 7),
-    ("cartesian_collision", 6), ("tau_ext_hat_filtered", 7), ("O_F_ext_hat_K", 6),
-    ("K_F_ext_hat_K", 6), ("O_dP_EE_d", 6), ("O_ddP_O", 3), ("elbow_c", 2), ("delbow_c", 2),
-    ("ddelbow_c", 2), ("O_T_EE_c", 16), ("O_dP_EE_c", 6), ("O_ddP_EE_c", 6), ("theta", 7),
-    ("dtheta", 7), ("accelerometer_top", 18), ("accelerometer_bottom", 18),
-)  # fmt: skip
+    ("O_T_EE", 16),
+    ("O_T_EE_d", 16),
+    ("F_T_EE", 16),
+    ("EE_T_K", 16),
+    ("F_T_NE", 16),
+    ("NE_T_EE", 16),
+    ("m_ee", 1),
+    ("I_ee", 9),
+    ("F_x_Cee", 3),
+    ("m_load", 1),
+    ("I_load", 9),
+    ("F_x_Cload", 3),
+    ("elbow", 2),
+    ("elbow_d", 2),
+    ("tau_J", 7),
+    ("tau_J_d", 7),
+    ("dtau_J", 7),
+    ("q", 7),
+    ("q_d", 7),
+    ("dq", 7),
+    ("dq_d", 7),
+    ("ddq_d", 7),
+    ("joint_contact", 7),
+    ("cartesian_contact", 6),
+    ("joint_collision", 7),
+    ("cartesian_collision", 6),
+    ("tau_ext_hat_filtered", 7),
+    ("O_F_ext_hat_K", 6),
+    ("K_F_ext_hat_K", 6),
+    ("O_dP_EE_d", 6),
+    ("O_ddP_O", 3),
+    ("elbow_c", 2),
+    ("delbow_c", 2),
+    ("ddelbow_c", 2),
+    ("O_T_EE_c", 16),
+    ("O_dP_EE_c", 6),
+    ("O_ddP_EE_c", 6),
+    ("theta", 7),
+    ("dtheta", 7),
+    ("accelerometer_top", 18),
+    ("accelerometer_bottom", 18),
+)
 N_FLOATS = sum(n for _, n in STATE_FLOATS)
 OFFSETS: dict[str, int] = {}
 _o = 0
@@ -39,10 +71,27 @@ del _o, _name, _n
 
 #: the fields :func:`update_state` writes, in the order of its ``offsets`` argument
 DYNAMIC = (
-    "O_T_EE", "O_T_EE_d", "elbow", "elbow_d", "tau_J", "tau_J_d", "dtau_J", "q", "q_d", "dq",
-    "dq_d", "ddq_d", "tau_ext_hat_filtered", "O_dP_EE_d", "elbow_c", "delbow_c", "ddelbow_c",
-    "O_T_EE_c", "O_dP_EE_c", "O_ddP_EE_c",
-)  # fmt: skip
+    "O_T_EE",
+    "O_T_EE_d",
+    "elbow",
+    "elbow_d",
+    "tau_J",
+    "tau_J_d",
+    "dtau_J",
+    "q",
+    "q_d",
+    "dq",
+    "dq_d",
+    "ddq_d",
+    "tau_ext_hat_filtered",
+    "O_dP_EE_d",
+    "elbow_c",
+    "delbow_c",
+    "ddelbow_c",
+    "O_T_EE_c",
+    "O_dP_EE_c",
+    "O_ddP_EE_c",
+)
 DYNAMIC_OFFSETS = np.array([OFFSETS[n] for n in DYNAMIC], dtype=np.int64)
 
 #: filter rows of :class:`StateFilters.fd` (each: started, t, value[7], derivative[7])
@@ -238,7 +287,23 @@ def compile_kernels() -> None:
     1 kHz loop it stalled the server past franky's connect timeout (seen on a fresh clone)."""
     v7, v2, z = np.zeros(7), np.zeros(2), np.eye(4)
     update_state(
-        np.zeros((9, 16)), np.zeros(24), 0.0, v7, v7, v7, True, v2, False, v7, v7,
-        np.zeros((6, 7)), z, z, False, True, np.zeros(N_FLOATS), DYNAMIC_OFFSETS,
-    )  # fmt: skip
+        np.zeros((9, 16)),
+        np.zeros(24),
+        0.0,
+        v7,
+        v7,
+        v7,
+        True,
+        v2,
+        False,
+        v7,
+        v7,
+        np.zeros((6, 7)),
+        z,
+        z,
+        False,
+        True,
+        np.zeros(N_FLOATS),
+        DYNAMIC_OFFSETS,
+    )
     joint_torques(v7, v7, v7, v7, v7, v7, v7, v7, v7, v7, np.empty(7), np.empty(7))

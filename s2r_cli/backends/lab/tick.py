@@ -16,7 +16,8 @@ connect, move, stop, gripper commands, UDP "motion finished"), and replaces the 
 * **Control**: franky-sim's joint PD law ``kp (q_d - q) - kv dq + C(q, dq) dq`` with its two
   torque clips, plus s2r's velocity feed-forward ``kv dq_d`` (see ``server_loop``), with one
   ``nonLinearEffects`` and one ``computeGeneralizedGravity`` call instead of ``computeAllTerms``.
-  Cartesian position targets go through franky-sim's own 5-step damped least-squares IK.
+  Cartesian position targets go through franky-sim's own 5-step damped least-squares IK
+  (the control laws: ``lab/control.py``).
 * **State**: the same fields with the same filters (exponential finite differences, alpha 0.95)
   as franky-sim's tracked components, kept in preallocated arrays, including its quirks: the
   reported ``O_T_EE`` is FK(``q_d``) (its Pinocchio frame placement is aliased), ``ddq_d`` is the
@@ -41,6 +42,7 @@ import numpy as np
 import pinocchio as pin
 
 from s2r_cli.backends.lab.commands import CommandGate
+from s2r_cli.backends.lab.control import VelocityFeedforward, apply_finger_pd, cartesian_target_q
 from s2r_cli.backends.lab.packets import (
     MESSAGE_ID,
     PACKET_BYTES,
@@ -101,7 +103,8 @@ class LabTick:
         self._tau_lo = np.asarray(constants.FRANKA_TORQUE_LIMITS_LOW, dtype=np.float64)
         self._tau_hi = np.asarray(constants.FRANKA_TORQUE_LIMITS_HIGH, dtype=np.float64)
         self._hand_force_limit = float(constants.FRANKA_HAND_FORCE_LIMIT)
-        self._dq_ff_max = None if dq_ff_max is None else np.asarray(dq_ff_max, dtype=np.float64)
+        #: the velocity feed-forward estimate (server_loop.add_velocity_feedforward)
+        self._ff = None if dq_ff_max is None else VelocityFeedforward(dq_ff_max)
         self._extra = tuple(extra_fds)
         self._modes = mode_tables()
 
@@ -112,11 +115,6 @@ class LabTick:
         self._filters = StateFilters()
         compile_kernels()  # before the server reports ready, not in its first tick
         self._no_elbow = np.zeros(2)
-        # -- the velocity feed-forward estimate (server_loop.add_velocity_feedforward) --
-        self._ff_q: F64 | None = None
-        self._ff_n = 0
-        self._ff_dq = np.zeros(7)
-        self._ff_key = b""
         self._no_ff = np.zeros(7)
         self._kp = np.ascontiguousarray(r.kp, dtype=np.float64)
         self._kv = np.ascontiguousarray(r.kv, dtype=np.float64)
@@ -309,75 +307,41 @@ class LabTick:
         model, data, r = self._pin_model, self._pin_data, self.robot
         nle = pin.nonLinearEffects(model, data, q, dq).copy()
         g = pin.computeGeneralizedGravity(model, data, q).copy()
-        ff = self._feedforward(target) if self._dq_ff_max is not None else self._no_ff
+        ff = self._ff.update(target) if self._ff is not None else self._no_ff
         tau_d, applied = np.empty(7), np.empty(7)
         joint_torques(
-            target, q, dq, nle, g, self._kp, self._kv, ff, self._tau_lo, self._tau_hi,
-            tau_d, applied,
-        )  # fmt: skip
+            target,
+            q,
+            dq,
+            nle,
+            g,
+            self._kp,
+            self._kv,
+            ff,
+            self._tau_lo,
+            self._tau_hi,
+            tau_d,
+            applied,
+        )
         self._tau_d, self._applied = tau_d, applied
         r._applied_torques = applied
         r.data.qfrc_applied[self._dadr] = applied
 
-    def _feedforward(self, q: F64) -> F64:
-        """``dq_d`` from successive *distinct* targets over the ticks between them (a repeated
-        target keeps the estimate; three repeats mean the target stopped)."""
-        self._ff_n += 1
-        key = q.tobytes()
-        if self._ff_q is None:
-            self._ff_dq = np.zeros(7)
-            self._ff_q, self._ff_key, self._ff_n = q.copy(), key, 0
-        elif key != self._ff_key:
-            dq = (q - self._ff_q) / (self._ff_n * 0.001)
-            bound = self._dq_ff_max if self._dq_ff_max is not None else np.inf
-            self._ff_dq = np.minimum(np.maximum(dq, -bound), bound)
-            self._ff_q, self._ff_key, self._ff_n = q.copy(), key, 0
-        elif self._ff_n >= 3:
-            self._ff_dq = self._no_ff
-        return self._ff_dq
-
     def _cartesian_position(self, pose: F64, elbow: F64 | None, has_new: bool) -> None:
-        """franky-sim's ``cartesian_position_control``: 5 damped least-squares IK steps from the
-        measured joints, the elbow joint pinned when commanded, then joint position control."""
-        model, data = self._pin_model, self._pin_data
+        """franky-sim's ``cartesian_position_control``: its IK (:func:`cartesian_target_q`),
+        then joint position control."""
         if elbow is not None and has_new:
             self._elbow_explicit = elbow
         target_se3 = pin.XYZQUATToSE3(pose)
         self._Oc_explicit = target_se3
         self._Oc_obs = has_new
         fid = self.robot._BaseRobot__tcp_frame_id
-        target_q = np.array(self._measured()[0])
-        for _ in range(5):
-            pin.forwardKinematics(model, data, target_q)
-            pin.updateFramePlacement(model, data, fid)
-            err = pin.log6(data.oMf[fid].inverse() * target_se3).vector
-            if np.linalg.norm(err) < 1e-4:
-                break
-            J = pin.computeFrameJacobian(model, data, target_q, fid, pin.ReferenceFrame.LOCAL)
-            J_pinv = J.T @ np.linalg.inv(J @ J.T + 1e-4 * np.eye(6))
-            v = J_pinv @ err
-            if elbow is not None:
-                v_posture = np.zeros(model.nv)
-                flip = 1 if elbow[1] > 0 else -1
-                v_posture[3] = 0.5 * (flip * 1.57 - target_q[3])
-                v = v + (np.eye(model.nv) - J_pinv @ J) @ v_posture
-            target_q = pin.integrate(model, target_q, v)
-            if elbow is not None:
-                target_q[2] = elbow[0]
+        q = self._measured()[0]
+        target_q = cartesian_target_q(self._pin_model, self._pin_data, fid, q, target_se3, elbow)
         self._joint_position(target_q, has_new)
 
     def _hand_pre_step(self) -> None:
-        """franky-sim's finger PD with its velocity and force limits (two scalars each)."""
-        r, d = self.robot, self.robot.data
-        goal, vmax, fmax = r._hand_goal_width / 2, r._hand_goal_velocity, r._hand_goal_force
-        lo, hi = max(-self._hand_force_limit, -fmax), min(self._hand_force_limit, fmax)
-        for i in range(2):
-            q, dq = float(d.qpos[self._fqadr[i]]), float(d.qvel[self._fdadr[i]])
-            kp, kv = float(r._kp_hand[i]), float(r._kv_hand[i])
-            tau = kp * (goal - q) - kv * dq
-            if abs(dq) > vmax and np.sign(dq) == np.sign(tau):
-                tau = -kv * dq
-            d.qfrc_applied[self._fdadr[i]] = min(max(tau, lo), hi)
+        apply_finger_pd(self.robot, self._fqadr, self._fdadr, self._hand_force_limit)
 
     # -- state (franky-sim's tracked components, in their evaluation order) --------------------
 
@@ -396,14 +360,26 @@ class LabTick:
         elbow = self._elbow_explicit
         f = self._filters
         update_state(
-            f.fd, f.pose, t, q, dq, q_d, self._qd_obs,
+            f.fd,
+            f.pose,
+            t,
+            q,
+            dq,
+            q_d,
+            self._qd_obs,
             self._no_elbow if elbow is None else np.ascontiguousarray(elbow, dtype=np.float64),
-            elbow is not None, self._applied, self._tau_d, np.ascontiguousarray(J), T_d, T_c,
-            c is not None, self._Oc_obs, self._work, DYNAMIC_OFFSETS,
-        )  # fmt: skip
+            elbow is not None,
+            self._applied,
+            self._tau_d,
+            np.ascontiguousarray(J),
+            T_d,
+            T_c,
+            c is not None,
+            self._Oc_obs,
+            self._work,
+            DYNAMIC_OFFSETS,
+        )
         self.t += 0.001
-
-    # -- packets -------------------------------------------------------------------------------
 
     # -- packets -------------------------------------------------------------------------------
 

@@ -112,12 +112,26 @@ class SimSceneParams:
                 raise ConfigError(f"sim scene {key}={getattr(self, key)!r}: expected {expected}")
 
         positive = (
-            "time_step_s", "control_rate_hz", "joint_position_gain", "speed_factor",
-            "waypoint_tolerance_rad", "goal_tolerance_rad", "waypoint_timeout_s",
-            "cartesian_step_m", "cartesian_step_rad", "gripper_force_n", "gripper_speed_m_s",
-            "gripper_tolerance_m", "gripper_timeout_s", "tcp_offset_m", "table_thickness_m",
-            "table_height_m", "cube_size_m", "camera_fov_deg", "camera_near_m",
-        )  # fmt: skip
+            "time_step_s",
+            "control_rate_hz",
+            "joint_position_gain",
+            "speed_factor",
+            "waypoint_tolerance_rad",
+            "goal_tolerance_rad",
+            "waypoint_timeout_s",
+            "cartesian_step_m",
+            "cartesian_step_rad",
+            "gripper_force_n",
+            "gripper_speed_m_s",
+            "gripper_tolerance_m",
+            "gripper_timeout_s",
+            "tcp_offset_m",
+            "table_thickness_m",
+            "table_height_m",
+            "cube_size_m",
+            "camera_fov_deg",
+            "camera_near_m",
+        )
         for key in positive:
             need(
                 math.isfinite(getattr(self, key)) and getattr(self, key) > 0,

@@ -68,7 +68,15 @@ def calibrate_episode(
             f"episodes, ids {ids[0] if ids else None}..{ids[-1] if ids else None})"
         )
     ep = experts.load(request.episode, with_images=False)
-    progress(Progress("calibrate", 0, 1, f"episode {request.episode} ({ep.instruction})"))
+    progress(
+        Progress(
+            "calibrate",
+            0,
+            1,
+            message=f"calibrating episode {request.episode} ({ep.instruction}) "
+            f"on {request.backend}",
+        )
+    )
     backend = open_backend(
         request.backend, request.config, BackendOptions(request.robot_ip, request.camera)
     )

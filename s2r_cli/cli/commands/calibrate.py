@@ -50,14 +50,13 @@ def calibrate(
         robot_ip=robot_ip,
         camera=camera,
     )
-    console.print(f"[bold]calibrating episode {episode}[/] on [bold]{backend}[/]")
     with progress_bars() as bars:
         result = calibrate_episode(request, bars)
     console.print(_placements(result))
 
 
 def _placements(result: CalibrateResult) -> Table:
-    table = Table(title=f"placements ({result.instruction})", title_justify="left")
+    table = Table(title="placements", title_justify="left")
     for col in ("object", "simulated x, y", "placed x, y", "error"):
         table.add_column(col, justify="right" if col != "object" else "left")
     for p in result.placements:

@@ -9,14 +9,6 @@ from typing import Annotated, Any
 import typer
 from rich.console import Console, JustifyMethod
 from rich.markup import escape
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
 from s2r_cli.config import Config, load_config
@@ -156,47 +148,6 @@ CameraOpt = Annotated[
 
 def build_config(config: Path | None, overrides: list[str] | None) -> Config:
     return load_config(config, tuple(overrides or ()))
-
-
-def progress() -> Progress:
-    """The progress bar every long command uses."""
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("{task.fields[status]}"),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-        transient=False,
-    )
-
-
-class EpisodeProgress:
-    """The progress bar of a command that runs episodes (replay, evaluate): counts per status,
-    the last episode's outcome, and step messages printed above the bar."""
-
-    def __init__(self, bar: Progress, label: str) -> None:
-        self.bar = bar
-        self.job = bar.add_task(label, total=None, status="")
-        self.counts = {"success": 0, "failure": 0}
-
-    def on_start(self, total: int, done: int) -> None:
-        self.bar.update(
-            self.job, total=total, completed=done, status=f"{done} already done" if done else ""
-        )
-
-    def on_result(self, episode_id: int, status: str, what: str = "") -> None:
-        self.counts[status] = self.counts.get(status, 0) + 1
-        ok, failed = self.counts["success"], self.counts["failure"]
-        self.bar.update(
-            self.job,
-            advance=1,
-            status=f"[green]{ok} ok[/] [red]{failed} failed[/] · {what or 'ep'} {episode_id} {status}",
-        )
-
-    def on_event(self, msg: str) -> None:
-        self.bar.console.print(f"  [dim]{msg}[/]", highlight=False)
 
 
 #: The narrowest reason column a result table keeps; below it, reasons are printed under it.

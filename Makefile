@@ -36,8 +36,8 @@ demo: install
 	$(BIN)/s2r calibrate --experts $(DEMO)/experts --episode 0 --backend lab
 	$(BIN)/s2r replay --experts $(DEMO)/experts --backend lab --out $(DEMO)/runs/lab --resume
 	$(BIN)/s2r replay --experts $(DEMO)/experts --backend sim --out $(DEMO)/runs/sim --resume
-	$(BIN)/s2r export-lerobot $(DEMO)/runs/lab --out $(DEMO)/datasets/lab --repo-id local/s2r_demo_lab --resume
-	$(BIN)/s2r gap-report --experts $(DEMO)/experts --session $(DEMO)/runs/lab --baseline $(DEMO)/runs/sim --out $(DEMO)/reports/lab
+	$(BIN)/s2r export-lerobot --source $(DEMO)/runs/lab --out $(DEMO)/datasets/lab --repo-id local/s2r_demo_lab --resume
+	$(BIN)/s2r gap-report --experts $(DEMO)/experts --session $(DEMO)/runs/lab --baseline $(DEMO)/runs/sim --out $(DEMO)/reports/lab --overwrite
 
 # Every test, the slow end-to-end ones included (that is what CI runs).
 test: install

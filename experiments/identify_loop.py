@@ -163,9 +163,9 @@ def main() -> None:
                                         "--config", overlay, "--out", str(out / "lab_fit"),
                                         "--resume"), out / "lab_fit")  # fmt: skip
     stage(out, "gap", s2r("gap-report", "-e", str(e0), "--session", str(out / "lab"),
-                          "--out", str(out / "reports" / "default")))  # fmt: skip
+                          "--out", str(out / "reports" / "default"), "--overwrite"))  # fmt: skip
     stage(out, "gap_fit", s2r("gap-report", "-e", str(e1), "--session", str(out / "lab_fit"),
-                              "--out", str(out / "reports" / "fit")))  # fmt: skip
+                              "--out", str(out / "reports" / "fit"), "--overwrite"))  # fmt: skip
     s = summarise(out)
     (out / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
     (out / "summary.md").write_text(markdown(s))

@@ -353,8 +353,8 @@ def main(argv: list[str] | None = None) -> int:
                     "--env-state", args.state_env, "--no-images", "--resume"]  # fmt: skip
         run.stage(
             "export_sim_state",
-            s2r("export-lerobot", str(out / "experts_state"), *state_ds),
-            *(s2r("export-lerobot", str(r), *state_ds) for r in rollouts),
+            s2r("export-lerobot", "--source", str(out / "experts_state"), *state_ds),
+            *(s2r("export-lerobot", "--source", str(r), *state_ds) for r in rollouts),
         )
         train(run, args, "state_sim", "sim_state")
 
@@ -391,14 +391,14 @@ def main(argv: list[str] | None = None) -> int:
     if "vision_lab" in args.rows:
         run.stage(
             "export_lab_vision",
-            s2r("export-lerobot", str(out / "replay_lab"), "--out", str(ds / "lab_vision"),
+            s2r("export-lerobot", "--source", str(out / "replay_lab"), "--out", str(ds / "lab_vision"),
                 "--repo-id", "local/lab_vision", *vision),
         )  # fmt: skip
         train(run, args, "vision_lab", "lab_vision")
     if "vision_sim" in args.rows:
         run.stage(
             "export_sim_vision",
-            s2r("export-lerobot", str(out / "experts_train"), "--out", str(ds / "sim_vision"),
+            s2r("export-lerobot", "--source", str(out / "experts_train"), "--out", str(ds / "sim_vision"),
                 "--repo-id", "local/sim_vision", *vision),
         )  # fmt: skip
         train(run, args, "vision_sim", "sim_vision")
@@ -406,8 +406,8 @@ def main(argv: list[str] | None = None) -> int:
         cot = ["--out", str(ds / "cotrain_vision"), "--repo-id", "local/cotrain_vision"]
         run.stage(
             "export_cotrain_vision",
-            s2r("export-lerobot", str(out / "experts_train"), *cot, *vision),
-            s2r("export-lerobot", str(out / "replay_lab"), *cot, *vision),
+            s2r("export-lerobot", "--source", str(out / "experts_train"), *cot, *vision),
+            s2r("export-lerobot", "--source", str(out / "replay_lab"), *cot, *vision),
         )
         train(run, args, "vision_cotrain", "cotrain_vision")
 

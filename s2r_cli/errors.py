@@ -12,28 +12,17 @@ from collections.abc import Iterable, Mapping
 
 
 class S2RError(Exception):
-    """Root of every error s2r reports to the user as one line."""
+    """Root of every error s2r reports to the user as one line.
 
-
-class ConfigError(S2RError):
-    """A configuration file, key or value is wrong."""
-
-
-class InputError(S2RError):
-    """A command-line argument or an input folder is wrong."""
-
-
-class RequestError(InputError):
-    """A field of an engine request is wrong.
-
-    The message names request fields as ``{field}`` placeholders (``"{out} runs/x: folder is
-    not empty; pass {resume} to continue it"``): ``str()`` gives the field names, which is what
-    a library caller set; the CLI renders them as the flags it built the request from
-    (:meth:`render`), so one engine message serves both."""
+    The message may name request fields as ``{field}`` placeholders (``"{out} runs/x: folder
+    is not empty; pass {resume} to continue it"``): ``str()`` gives the field names, which is
+    what a library caller set; the CLI renders them as the flags it built the request from
+    (:meth:`render`), so one engine message serves both. Nothing else in a message may be a
+    bare ``{identifier}``."""
 
     FIELD = re.compile(r"\{([a-z_][a-z0-9_]*)\}")
 
-    def __init__(self, template: str) -> None:
+    def __init__(self, template: str = "") -> None:
         self.template = template
         super().__init__(self.render({}))
 
@@ -45,6 +34,18 @@ class RequestError(InputError):
     def render(self, names: Mapping[str, str]) -> str:
         """The message with each field named by ``names`` (a field not in it: by itself)."""
         return self.FIELD.sub(lambda m: names.get(m.group(1), m.group(1)), self.template)
+
+
+class ConfigError(S2RError):
+    """A configuration file, key or value is wrong."""
+
+
+class InputError(S2RError):
+    """A command-line argument or an input folder is wrong."""
+
+
+class RequestError(InputError):
+    """A field of an engine request is wrong (the message names it: ``{field}``)."""
 
 
 class EpisodeFileError(S2RError):

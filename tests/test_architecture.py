@@ -24,6 +24,7 @@ TOP_LEVEL = {
 STAGES = {
     "geometry", "execution", "backends", "storage", "recording", "experts", "rollout",
     "evaluate", "policy", "export", "gap", "metrics", "cli", "config", "identify", "parallel",
+    "recorded",
 }  # fmt: skip
 
 

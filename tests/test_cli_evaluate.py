@@ -248,7 +248,9 @@ def test_scripted_policy_succeeds_on_the_lab(tmp_path: Path) -> None:
     pytest.importorskip("lerobot")
     pytest.importorskip("s2r_cli.export.exporter")
     ds = tmp_path / "dataset"
-    exported = run("export-lerobot", str(out), "--out", str(ds), "--repo-id", "local/eval_lab")
+    exported = run(
+        "export-lerobot", "--source", str(out), "--out", str(ds), "--repo-id", "local/eval_lab"
+    )
     assert exported.exit_code == 0, exported.output
 
 

@@ -31,7 +31,7 @@ def error_line(result) -> str:  # type: ignore[no-untyped-def]
 
 
 def export(source: Path, out: Path, repo_id: str, *extra: str):  # type: ignore[no-untyped-def]
-    return run("export-lerobot", str(source), "--out", str(out), "--repo-id", repo_id, *extra)
+    return run("export-lerobot", "--source", str(source), "--out", str(out), "--repo-id", repo_id, *extra)
 
 
 def load_dataset(repo_id: str, root: Path):  # type: ignore[no-untyped-def]
@@ -120,7 +120,8 @@ def test_existing_output_without_resume(expert_set: Path, tmp_path: Path) -> Non
     out.mkdir(parents=True)
     (out / "keep.txt").write_text("mine")
     assert error_line(export(expert_set, out, "local/taken")) == (
-        f"error: {out}: output exists; pass --resume to append to it, or choose another --out"
+        f"error: --out {out}: folder is not empty; pass --resume to continue it or "
+        "--overwrite to replace it"
     )
     assert [p.name for p in out.iterdir()] == ["keep.txt"]  # untouched
 
@@ -129,7 +130,7 @@ def test_existing_output_without_resume(expert_set: Path, tmp_path: Path) -> Non
     ("size", "message"),
     [
         ("big", "--image-size 'big': expected HxW (e.g. 224x224) or one integer"),
-        ("8x8", "--image-size '8x8': expected at least 16 pixels per side"),
+        ("8x8", "--image-size 8x8: expected at least 16 pixels per side"),
         ("224x", "--image-size '224x': expected HxW (e.g. 224x224) or one integer"),
     ],
 )

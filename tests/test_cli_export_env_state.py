@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
-from s2r_cli.errors import ExportError, InputError
+from s2r_cli.errors import InputError, RequestError
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.export.sources import _env_state
 from s2r_cli.policy.env_state import (
@@ -148,8 +148,8 @@ def test_state_quaternion_is_continuous_around_the_tcp_pointing_down() -> None:
 
 def test_objects_need_recorded_object_poses() -> None:
     with pytest.raises(
-        ExportError,
-        match=r"bag_x: --env-state objects needs recorded object poses \(/s2r/objects\)",
+        RequestError,
+        match=r"bag_x: env_state objects needs recorded object poses \(/s2r/objects\)",
     ):
         _env_state(EnvStateSpec(False, True), "bag_x", "push_left_red", (), None, 3)
     rows, names = _env_state(EnvStateSpec(True, False), "bag_x", "push_left_blue", (), None, 3)
@@ -159,7 +159,7 @@ def test_objects_need_recorded_object_poses() -> None:
 
 def test_bad_env_state_is_one_line(sources: tuple[Path, Path], tmp_path: Path) -> None:
     experts, _ = sources
-    res = run("export-lerobot", str(experts), "--out", str(tmp_path / "d"), "--repo-id",
+    res = run("export-lerobot", "--source", str(experts), "--out", str(tmp_path / "d"), "--repo-id",
               "local/d", "--env-state", "colour")  # fmt: skip
     assert (
         "error: --env-state 'colour': expected one of task, objects, task,objects, positions, "
@@ -172,7 +172,7 @@ def test_env_state_values_and_co_training(sources: tuple[Path, Path], tmp_path: 
     experts, session = sources
     out = tmp_path / "cotrain"
     common = ["--out", str(out), "--repo-id", "local/cotrain", "--env-state", "task,objects"]
-    first = run("export-lerobot", str(experts), *common)
+    first = run("export-lerobot", "--source", str(experts), *common)
     assert first.exit_code == 0, first.output
     es = load_expert_set(experts)
     ep = es.load(es.episode_ids[0], with_images=False)
@@ -186,16 +186,16 @@ def test_env_state_values_and_co_training(sources: tuple[Path, Path], tmp_path: 
     assert rows[-1, 11 + 1] < rows[0, 11 + 1] - 0.05
 
     # co-training: the sim replay session appended with --resume
-    mismatch = run("export-lerobot", str(session), *common[:4], "--env-state", "task", "--resume")
+    mismatch = run("export-lerobot", "--source", str(session), *common[:4], "--env-state", "task", "--resume")
     assert (
         "features differ: the dataset has observation.environment_state task,objects, this run "
         "--env-state task; pass --env-state task,objects"
     ) in error_line(mismatch)
-    no_images = run("export-lerobot", str(session), *common, "--no-images", "--resume")
+    no_images = run("export-lerobot", "--source", str(session), *common, "--no-images", "--resume")
     assert "features differ: the dataset has observation.images.front; pass --images" in error_line(
         no_images
     )
-    second = run("export-lerobot", str(session), *common, "--resume")
+    second = run("export-lerobot", "--source", str(session), *common, "--resume")
     assert second.exit_code == 0, second.output
     sidecar = json.loads((out / "s2r_export.json").read_text())
     assert sidecar["env_state"] == "task,objects" and len(sidecar["env_state_names"]) == 18
@@ -206,7 +206,7 @@ def test_env_state_values_and_co_training(sources: tuple[Path, Path], tmp_path: 
     assert both.shape[0] == 64 + len(bag.target_t_s)
     i_obj = asof_indices(bag.object_t_s, bag.target_t_s, 0.25)
     np.testing.assert_allclose(both[64:, 4:], bag.object_poses[i_obj].reshape(-1, 14), atol=1e-6)
-    again = run("export-lerobot", str(session), *common, "--resume")  # nothing new: kept
+    again = run("export-lerobot", "--source", str(session), *common, "--resume")  # nothing new: kept
     assert again.exit_code == 0 and "skipped" in again.output
 
 
@@ -214,7 +214,7 @@ def test_env_state_values_and_co_training(sources: tuple[Path, Path], tmp_path: 
 def test_state_only_export_without_images(sources: tuple[Path, Path], tmp_path: Path) -> None:
     experts, _ = sources
     out = tmp_path / "state"
-    res = run("export-lerobot", str(experts), "--out", str(out), "--repo-id", "local/state",
+    res = run("export-lerobot", "--source", str(experts), "--out", str(out), "--repo-id", "local/state",
               "--env-state", "objects", "--no-images")  # fmt: skip
     assert res.exit_code == 0, res.output
     info = json.loads((out / "meta" / "info.json").read_text())

@@ -42,7 +42,7 @@ def test_the_state_row_trains_on_experts_plus_noisy_rollouts(tmp_path):
     assert names.index("export_sim_state") < names.index("train_state_sim")
     assert names.index("train_state_sim") < names.index("eval_act_state_sim_sim")
     exports = [cmd for n, cmd in plan if n == "export_sim_state"]
-    sources = [cmd[cmd.index("export-lerobot") + 1] for cmd in exports]
+    sources = [cmd[cmd.index("--source") + 1] for cmd in exports]
     assert [Path(s).name for s in sources] == ["experts_state", "noise_0.002", "noise_0.004"]
     assert all("--resume" in cmd for cmd in exports[1:])  # appended to one dataset
     train = next(cmd for n, cmd in plan if n == "train_state_sim")

@@ -19,12 +19,30 @@ import numpy as np
 import pytest
 from sessions import mark_episode
 
-from s2r_cli.errors import BagError, ExportError
-from s2r_cli.export import ExportConfig, ExportEpisode, export_lerobot, write_lerobot
+from s2r_cli.errors import BagError, ExportError, RequestError
+from s2r_cli.export import ExportConfig, ExportEpisode, ExportRequest, ExportSummary, write_lerobot
+from s2r_cli.export import export_lerobot as run_export
 from s2r_cli.export.lerobot_writer import SIDECAR_NAME
 from s2r_cli.policy.env_state import state_rows
 
 lerobot = pytest.importorskip("lerobot", reason="needs the lerobot extra")
+
+
+def export_lerobot(
+    source: Path,
+    out: Path,
+    repo_id: str,
+    *,
+    config: ExportConfig | None = None,
+    progress: Any = None,
+    **fields: Any,
+) -> ExportSummary:
+    """The engine's one entry point, called as the tests read best."""
+    request = ExportRequest(
+        Path(source), Path(out), repo_id, export=config or ExportConfig(), **fields
+    )
+    return run_export(request, progress) if progress else run_export(request)
+
 
 REPO = "local/test_export"
 HW = (40, 56)
@@ -178,7 +196,7 @@ def test_resume_appends_only_new_episodes(tmp_path: Path) -> None:
     eps = [synthetic_episode(i, 6 + i) for i in range(4)]
     out = tmp_path / "ds"
     write_lerobot(iter(eps[:2]), out, REPO)
-    with pytest.raises(ExportError, match="output exists; pass --resume"):
+    with pytest.raises(RequestError, match="output exists; pass resume"):
         write_lerobot(iter(eps[2:]), out, REPO)
     result = write_lerobot(iter(eps[1:]), out, REPO, resume=True)  # ep 1 is already there
     assert [w.source_id for w in result.written] == ["synthetic:2", "synthetic:3"]
@@ -346,7 +364,7 @@ def test_expert_set_exports_and_matches_its_files(tmp_path: Path) -> None:
     assert summary.source_kind == "expert set"
     assert (summary.episodes, summary.frames, summary.fps) == (2, 16, 10)
     assert [s.episode_id for s in summary.skipped] == [1]
-    assert "--include-failures" in summary.skipped[0].reason
+    assert summary.skipped[0].failure and "failure" in summary.skipped[0].reason
     assert [(e.done, e.total) for e in events] == [(1, 2), (2, 2)]
     assert summary.size_bytes > 0 and summary.duration_s == pytest.approx(1.6)
     meta, arrays = load_fresh(out, tmp_path, "local/sim")
@@ -379,14 +397,17 @@ def test_source_neither_session_nor_expert_set(tmp_path: Path) -> None:
 def test_existing_output_and_bad_repo_id(tmp_path: Path) -> None:
     write_expert_set(tmp_path / "experts", 1)
     (tmp_path / "out").mkdir()
-    with pytest.raises(ExportError, match="output exists; pass --resume"):
+    (tmp_path / "out" / "notes.txt").write_text("mine")
+    with pytest.raises(RequestError, match="folder is not empty; pass resume to continue it"):
         export_lerobot(tmp_path / "experts", tmp_path / "out", "local/x")
-    with pytest.raises(ExportError, match="expected NAMESPACE/NAME"):
+    with pytest.raises(RequestError, match="expected NAMESPACE/NAME"):
         export_lerobot(tmp_path / "experts", tmp_path / "out2", "no-slash")
-    # --resume on a folder that is not an s2r export is refused, and left untouched.
-    with pytest.raises(ExportError, match="not written by s2r export-lerobot"):
+    # --resume or --overwrite on a folder that is not an s2r export is refused, left untouched.
+    with pytest.raises(RequestError, match="cannot resume: it is not an s2r dataset export"):
         export_lerobot(tmp_path / "experts", tmp_path / "out", "local/x", resume=True)
-    assert list((tmp_path / "out").iterdir()) == []
+    with pytest.raises(RequestError, match="refusing to overwrite a folder that is not"):
+        export_lerobot(tmp_path / "experts", tmp_path / "out", "local/x", overwrite=True)
+    assert [p.name for p in (tmp_path / "out").iterdir()] == ["notes.txt"]
 
 
 def test_missing_lerobot_extra_is_one_clear_line(tmp_path: Path) -> None:
@@ -395,9 +416,10 @@ def test_missing_lerobot_extra_is_one_clear_line(tmp_path: Path) -> None:
         import sys
         sys.modules["lerobot"] = None  # as on a robot-side install without the extra
         from s2r_cli.errors import ExportError
-        from s2r_cli.export import export_lerobot
+        from s2r_cli.export import ExportRequest, export_lerobot
+        from pathlib import Path
         try:
-            export_lerobot({str(tmp_path)!r}, {str(tmp_path / "out")!r}, "local/x")
+            export_lerobot(ExportRequest(Path({str(tmp_path)!r}), Path({str(tmp_path / "out")!r}), "local/x"))
         except ExportError as exc:
             print(exc)
         """
@@ -533,8 +555,9 @@ def test_session_exports_and_matches_its_bags(tmp_path: Path) -> None:
     summary = export_lerobot(session, out, "local/real")
     assert summary.source_kind == "session"
     assert (summary.episodes, summary.frames, summary.fps) == (2, 24, 5)
-    skipped = {s.episode_id: s.reason for s in summary.skipped}
-    assert set(skipped) == {1, 3} and "never exported" in skipped[3]
+    skipped = {s.episode_id: s for s in summary.skipped}
+    assert set(skipped) == {1, 3} and skipped[1].failure and not skipped[3].failure
+    assert skipped[3].reason == "aborted: cube not moved"  # the read side's rule, as gap-report
     meta, arrays = load_fresh(out, tmp_path, "local/real")
     expected = [expected_from_bag(session / index[i]["bag"]) for i in (0, 2)]
     assert_matches(meta, arrays, expected)
@@ -740,6 +763,6 @@ def test_trial_stopped_at_chunk_0_is_a_skipped_zero_frame_episode(tmp_path: Path
     assert np.abs(got - want.images["front"]).mean() < 12.0  # decoded video
     # without --include-failures nothing is left to export: one line naming both reasons
     with pytest.raises(
-        ExportError, match=r"no episodes to export .*0 frames: .*--include-failures"
+        RequestError, match=r"no episodes to export .*0 frames: .*include_failures would export"
     ):
         export_lerobot(run, tmp_path / "none", "local/none")

@@ -85,7 +85,7 @@ def test_known_answer_shifted_paths(d):
 
 def test_matches_direct_metric_calls():
     pairs = synthetic_pairs(3, seed=4)
-    cfg = GapConfig(spacing_m=0.003, z_threshold_m=0.06)
+    cfg = GapConfig(spacing_m=0.003, contact_z_m=0.06)
     r = compute_gap_report(pairs, cfg)
     for p, e in zip(pairs, r.episodes, strict=True):
         sim = resample_by_arc_length(p.sim_T_base_tcp[:, :3], 0.003)
@@ -236,7 +236,7 @@ def test_bad_pairs_raise_s2r_errors():
 def test_progress_callback_and_no_nan_anywhere():
     calls = []
     r = compute_gap_report(
-        synthetic_pairs(4, seed=1), progress=lambda i, n, what: calls.append((i, n))
+        synthetic_pairs(4, seed=1), progress=lambda p: calls.append((p.done, p.total))
     )
     assert calls == [(1, 4), (2, 4), (3, 4), (4, 4)]
     for e in r.episodes:
@@ -263,5 +263,6 @@ def test_config_from_the_metrics_section():
     from s2r_cli.config import MetricsConfig
 
     cfg = GapConfig.from_metrics(MetricsConfig(spacing_m=0.005, contact_z_m=0.04), strict=True)
-    assert (cfg.spacing_m, cfg.z_threshold_m, cfg.strict) == (0.005, 0.04, True)
-    assert cfg.to_dict()["z_threshold_m"] == 0.04
+    assert (cfg.spacing_m, cfg.contact_z_m, cfg.strict) == (0.005, 0.04, True)
+    with pytest.raises(ConfigError, match=r"metrics\.contact_z_m: .*got nan"):
+        GapConfig(contact_z_m=float("nan"))

@@ -394,11 +394,13 @@ def test_evaluation_without_an_expert_set_has_no_sim_path(experts, lab_session, 
     )
     with pytest.raises(SessionError) as exc:
         load_pairs(experts, ev)
+    # a library caller reads the request's fields; the CLI shows them as its flags
     assert str(exc.value) == (
         f"{ev}: an evaluation of policy 'scripted' on sampled scenes, without an expert set: it "
-        "has no sim path to compare with; --session must be a replay (s2r replay) or an "
-        "evaluation run with --policy expert, and --experts the expert set that evaluation used "
+        "has no sim path to compare with; session must be a replay (s2r replay) or an "
+        "evaluation run with --policy expert, and experts the expert set that evaluation used "
         "(s2r evaluate --policy expert --experts DIR)"
     )
-    with pytest.raises(SessionError, match="--baseline must be a replay"):
+    assert exc.value.fields == ("session", "experts")
+    with pytest.raises(SessionError, match="baseline must be a replay"):
         load_pairs(experts, lab_session, ev)

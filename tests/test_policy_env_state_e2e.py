@@ -40,7 +40,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
     made = run("generate-experts", "--out", str(experts), "-n", "1", *SMALL_CAMERA)
     assert made.exit_code == 0, made.output
     exported = run(
-        "export-lerobot", str(experts), "--out", str(ds), "--repo-id", "local/e2e",
+        "export-lerobot", "--source", str(experts), "--out", str(ds), "--repo-id", "local/e2e",
         "--env-state", "task,objects,time", "--no-images",
     )  # fmt: skip
     assert exported.exit_code == 0, exported.output

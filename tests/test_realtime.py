@@ -6,7 +6,7 @@ import pytest
 
 from s2r_cli.backends.realtime import TICK_S, RealtimeBound, RealtimeFigures, RealtimeMeter
 from s2r_cli.errors import BackendError
-from s2r_cli.gap.pairs import realtime_problem
+from s2r_cli.recorded.rule import realtime_problem
 from s2r_cli.storage.session import EpisodeEntry
 
 

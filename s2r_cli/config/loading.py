@@ -82,10 +82,13 @@ def load_config(
     config_file: Path | None = None,
     overrides: list[str] | tuple[str, ...] = (),
     config_dir: Path | None = REPO_CONFIG_DIR,
+    base: Config | None = None,
 ) -> Config:
-    """Build the validated :class:`Config` (see the module docstring for the precedence)."""
-    data: dict[str, Any] = {}
-    if config_dir is not None and config_dir.is_dir():
+    """Build the validated :class:`Config` (see the module docstring for the precedence).
+    ``base``: start from this config (e.g. the one an expert set was made with) instead of
+    ``config_dir``'s files; ``config_file`` and ``overrides`` apply on top of it."""
+    data: dict[str, Any] = {} if base is None else base.model_dump(mode="json")
+    if base is None and config_dir is not None and config_dir.is_dir():
         for section in SECTIONS:
             path = config_dir / f"{section}.yaml"
             if path.exists():

@@ -263,7 +263,9 @@ class RecordingConfig(_Section):
 
 class MetricsConfig(_Section):
     spacing_m: float = Field(0.002, gt=0, description="arc-length resampling step")
-    contact_z_m: float = Field(0.05, description="z threshold: reaching above, contact below")
+    contact_z_m: float = Field(
+        0.05, allow_inf_nan=False, description="z threshold: reaching above, contact below"
+    )
 
 
 class ExportConfig(_Section):

@@ -2,13 +2,13 @@
 lerobot; they are loaded when a dataset is written (the ``s2r[lerobot]`` extra)."""
 
 from s2r_cli.export.config import ExportConfig
-from s2r_cli.export.exporter import ExportProgress, ExportSummary, SkippedEpisode, export_lerobot
+from s2r_cli.export.exporter import ExportRequest, ExportSummary, SkippedEpisode, export_lerobot
 from s2r_cli.export.lerobot_writer import ExportEpisode, WriteResult, WrittenEpisode, write_lerobot
 
 __all__ = [
     "ExportConfig",
     "ExportEpisode",
-    "ExportProgress",
+    "ExportRequest",
     "ExportSummary",
     "SkippedEpisode",
     "WriteResult",

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import re
 import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from collections.abc import Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 
-from s2r_cli.errors import ExportError
+from s2r_cli.errors import ExportError, RequestError
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import (
     ExportEpisode,
@@ -22,27 +22,59 @@ from s2r_cli.export.lerobot_writer import (
     require_lerobot,
     write_lerobot,
 )
+from s2r_cli.export.sidecar import SIDECAR_NAME
 from s2r_cli.export.sources import SourceEpisode, open_source
 from s2r_cli.policy.env_state import EnvStateSpec
+from s2r_cli.progress import Progress, ProgressFn, no_progress
+from s2r_cli.storage.out_dir import OutMode, claim_out
 
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
 @dataclass(frozen=True)
 class SkippedEpisode:
+    """A source episode not exported, and why; ``failure``: a failure that
+    ``include_failures`` would export."""
+
     episode_id: int
     source_id: str
     reason: str
+    failure: bool = False
 
 
 @dataclass(frozen=True)
-class ExportProgress:
-    """Sent after each exported episode: ``done`` of ``total`` episodes of this run."""
+class ExportRequest:
+    """One export: ``source`` (a session folder or an expert set) into the dataset at ``out``.
 
-    done: int
-    total: int
-    episode_id: int
-    frames: int
+    ``image_size``: output ``(height, width)`` in pixels, default the recorded size. ``out``
+    must be empty unless ``resume`` (append the episodes not yet exported: from this source, or
+    another one with the same features, e.g. co-training) or ``overwrite`` (replace an
+    export). ``env_state``: write ``observation.environment_state``; ``images=False``: no
+    camera. ``export``: the ``export`` config section. Field names are the ``s2r
+    export-lerobot`` parameters' (errors name them)."""
+
+    source: Path
+    out: Path
+    repo_id: str
+    resume: bool = False
+    overwrite: bool = False
+    include_failures: bool = False
+    image_size: tuple[int, int] | None = None
+    env_state: EnvStateSpec | None = None
+    images: bool = True
+    export: ExportConfig = field(default_factory=ExportConfig)
+
+    def __post_init__(self) -> None:
+        if not _REPO_ID.match(self.repo_id):
+            raise RequestError(
+                f"{{repo_id}} {self.repo_id!r}: expected NAMESPACE/NAME, e.g. "
+                f"local/{self.out.name or 'NAME'}"
+            )
+        if self.image_size is not None and min(self.image_size) < 16:
+            raise RequestError(
+                f"{{image_size}} {self.image_size[0]}x{self.image_size[1]}: expected at least "
+                "16 pixels per side"
+            )
 
 
 @dataclass(frozen=True)
@@ -72,40 +104,30 @@ def _dir_size(path: Path) -> int:
     return sum(f.stat().st_size for f in path.rglob("*") if f.is_file()) if path.exists() else 0
 
 
-def export_lerobot(
-    source: Path,
-    out: Path,
-    repo_id: str,
-    *,
-    resume: bool = False,
-    include_failures: bool = False,
-    image_size: int | tuple[int, int] | None = None,
-    config: ExportConfig | None = None,
-    progress: Callable[[ExportProgress], None] | None = None,
-    env_state: EnvStateSpec | None = None,
-    images: bool = True,
-) -> ExportSummary:
-    """Export ``source`` (session folder or expert set) to the dataset at ``out``.
+def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -> ExportSummary:
+    """Export the request's source to its dataset (see :class:`ExportRequest`).
 
-    ``image_size``: output ``(height, width)`` in pixels (an int: square), default the recorded
-    size. Without ``resume`` ``out`` must not exist; with it, episodes already exported are
-    skipped and the rest appended. An error while reading a source episode stops the export
-    with an :class:`ExportError`-family error; the episodes saved before it stay in a dataset
-    that loads (rerun with ``resume``). ``resume`` may append another source's episodes (an
-    expert set to a session's export, or the reverse: a co-training set) when the features
-    match. ``env_state``: write ``observation.environment_state``; ``images=False``: no camera.
-    """
+    Episodes the read side's rule leaves out (:mod:`s2r_cli.recorded`: aborted, or recorded
+    when the lab lost real time) are skipped with its reason, and failures unless
+    ``include_failures``. An error while reading a source episode stops the export with an
+    :class:`ExportError`-family error; the episodes saved before it stay in a dataset that
+    loads (rerun with ``resume``)."""
     t0 = time.perf_counter()
-    config = config or ExportConfig()
-    source, out = Path(source), Path(out)
-    if not _REPO_ID.match(repo_id):
-        raise ExportError(
-            f"--repo-id {repo_id!r}: expected NAMESPACE/NAME, e.g. local/{out.name or 'NAME'}"
-        )
-    if out.exists() and not resume:
-        raise ExportError(
-            f"{out}: output exists; pass --resume to append to it, or choose another --out"
-        )
+    config = request.export
+    source, out, repo_id = Path(request.source), Path(request.out), request.repo_id
+    include_failures, image_size = request.include_failures, request.image_size
+    env_state, images = request.env_state, request.images
+    mode = claim_out(
+        out,
+        marker=SIDECAR_NAME,
+        what="an s2r dataset export",
+        resume=request.resume,
+        overwrite=request.overwrite,
+        create=False,
+    )
+    resume = mode is OutMode.RESUME
+    if not resume and out.is_dir():
+        out.rmdir()  # empty (or emptied by overwrite): LeRobot creates the dataset folder
     require_lerobot()  # fail before reading anything
     src = open_source(source, config, env_state, images)
     entries = src.episodes()
@@ -114,7 +136,9 @@ def export_lerobot(
     done_ids = exported_source_ids(out) if out.exists() else frozenset()
     for e in entries:
         why = f"{e.status}" + (f": {e.reason}" if e.reason else "")
-        if e.source_id in done_ids:
+        if e.excluded is not None:
+            skipped.append(SkippedEpisode(e.episode_id, e.source_id, e.excluded))
+        elif e.source_id in done_ids:
             skipped.append(SkippedEpisode(e.episode_id, e.source_id, "already exported"))
         elif e.frames == 0:  # a zero-frame episode (LeRobot has no empty episodes)
             skipped.append(
@@ -125,16 +149,19 @@ def export_lerobot(
                 )
             )
         elif e.status != "success" and not (include_failures and e.exportable_failure):
-            hint = " (--include-failures keeps it)" if e.exportable_failure else " (never exported)"
-            skipped.append(SkippedEpisode(e.episode_id, e.source_id, why + hint))
+            skipped.append(
+                SkippedEpisode(e.episode_id, e.source_id, why, failure=e.exportable_failure)
+            )
         else:
             todo.append(e)
     if not todo and not out.exists():
         reasons = sorted({s.reason for s in skipped})
-        raise ExportError(
+        failures = sum(s.failure for s in skipped)
+        raise RequestError(
             f"{source}: no episodes to export ({len(entries)} in the {src.kind}"
             + (f"; skipped: {'; '.join(reasons)}" if reasons else "")
             + ")"
+            + (f"; {{include_failures}} would export {failures} failure(s)" if failures else "")
         )
 
     def load_all() -> Iterator[ExportEpisode]:
@@ -142,13 +169,16 @@ def export_lerobot(
             yield src.load(e)
 
     def on_episode(w: WrittenEpisode) -> None:
-        if progress is not None:
-            progress(
-                ExportProgress(
-                    done=len(written) + 1, total=len(todo), episode_id=w.episode_id, frames=w.frames
-                )
-            )
         written.append(w)
+        progress(
+            Progress(
+                "export",
+                len(written),
+                len(todo),
+                f"episode {w.episode_id}: {w.frames} frames",
+                outcome=next(e.status for e in todo if e.source_id == w.source_id),
+            )
+        )
 
     written: list[WrittenEpisode] = []
     result = write_lerobot(

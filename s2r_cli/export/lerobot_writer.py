@@ -25,7 +25,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-from s2r_cli.errors import ExportError
+from s2r_cli.errors import ExportError, RequestError
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.episode import ExportEpisode
 from s2r_cli.export.images import episode_images, image_hw
@@ -108,7 +108,7 @@ def _open_existing(
     if not (out / "meta" / "info.json").is_file():
         raise ExportError(f"{out}: no meta/info.json, not a LeRobot dataset; cannot resume it")
     this_run = sidecar.model_copy(update={"repo_id": repo_id})
-    sidecar.check_same(this_run, out, hint=f"resume with --repo-id {sidecar.repo_id}")
+    sidecar.check_same(this_run, out, hint=f"resume with the repo id {sidecar.repo_id!r}")
     try:
         ds = LeRobotDataset(
             repo_id,
@@ -201,8 +201,8 @@ def write_lerobot(
     out = Path(out)
     hw_request = image_hw(image_size)
     if out.exists() and not resume:
-        raise ExportError(
-            f"{out}: output exists; pass --resume to append to it, or choose another --out"
+        raise RequestError(
+            f"{{out}} {out}: output exists; pass {{resume}} to append to it, or choose another {{out}}"
         )
     LeRobotDataset = require_lerobot()
     iterator = iter(episodes)

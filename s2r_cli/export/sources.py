@@ -25,7 +25,7 @@ from typing import Any, Protocol
 import numpy as np
 import yaml
 
-from s2r_cli.errors import BagError, ExportError, S2RError
+from s2r_cli.errors import BagError, ExportError, RequestError, S2RError
 from s2r_cli.experts.expert_set import MANIFEST
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.episode import ExportEpisode
@@ -47,6 +47,9 @@ class SourceEpisode:
     reason: str | None = None
     #: Exported with ``include_failures`` when not a success (False: never, e.g. aborted).
     exportable_failure: bool = True
+    #: Why the read side's rule leaves it out (:mod:`s2r_cli.recorded`), ``None`` if it counts:
+    #: the same reason ``gap-report`` and ``identify`` give for the episode.
+    excluded: str | None = None
     #: Frames (actions started) when known before loading, else ``None``. ``0``: a trial stopped
     #: before its first action (a complete bag without ``/target_pose``): nothing to export.
     frames: int | None = None
@@ -131,9 +134,9 @@ def _env_state(
     if spec is None:
         return None, ()
     if spec.needs_poses and (object_poses is None or not object_names):
-        raise ExportError(
-            f"{where}: --env-state {spec} needs recorded object poses ({tp.OBJECTS}), and this "
-            "source has none (a real cell does not know them); use --env-state task"
+        raise RequestError(
+            f"{where}: {{env_state}} {spec} needs recorded object poses ({tp.OBJECTS}), and "
+            "this source has none (a real cell does not know them); use {env_state} task"
         )
     try:
         rows = spec.rows(task, object_poses if spec.needs_poses else None, n)
@@ -153,12 +156,14 @@ class SessionSource:
     def __init__(
         self, path: Path, config: ExportConfig, env_state: EnvStateSpec | None = None
     ) -> None:
+        from s2r_cli.recorded.rule import EpisodeRule
         from s2r_cli.storage.session import Session
 
         self.path = Path(path)
         self.config = config
         self.env_state = env_state
         session = Session.open(self.path)  # SessionError naming the file and field if invalid
+        rule = EpisodeRule.of_session(session)
         self.session_kind = session.info.kind
         self.camera = _camera_name(config, session.info.config)
         self._entries: list[SourceEpisode] = []
@@ -170,13 +175,12 @@ class SessionSource:
                 f"{self.session_kind}:{e.episode_id}@{start if start is not None else e.bag}"
             )
             reason = e.reason or None
-            if e.bag is None:
-                reason = "no bag recorded" + (f" ({reason})" if reason else "")
+            excluded = rule.entry_problem(e)
             # A failure may have stopped before its first action (an evaluation trial whose
             # first chunk was refused): its bag is complete but holds no frame.
             frames = (
                 _started_actions(self.path / e.bag)
-                if e.status == "failure" and e.bag is not None
+                if e.status == "failure" and e.bag is not None and excluded is None
                 else None
             )
             self._entries.append(
@@ -189,6 +193,7 @@ class SessionSource:
                     # An aborted episode is an incomplete recording: never a demonstration.
                     exportable_failure=e.status == "failure" and e.bag is not None,
                     frames=frames,
+                    excluded=excluded,
                 )
             )
             self._instructions[source_id] = e.instruction

@@ -9,7 +9,7 @@ report put together, with its overlay paths and notes.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 from s2r_cli.errors import InputError
 from s2r_cli.gap import aggregate as agg
@@ -18,11 +18,9 @@ from s2r_cli.gap.episode_metrics import episode_gap, path_gap
 from s2r_cli.gap.inputs import ExcludedEpisode, PairInput
 from s2r_cli.gap.report import EpisodeGap, GapReport, OverlayPath
 from s2r_cli.metrics import Phase
+from s2r_cli.progress import Progress, ProgressFn, no_progress
 
-__all__ = ["ProgressFn", "compute_gap_report", "episode_gap", "path_gap"]
-
-#: ``progress(done, total, what)``, called after each episode.
-ProgressFn = Callable[[int, int, str], None]
+__all__ = ["compute_gap_report", "episode_gap", "path_gap"]
 
 
 def _overlays(pairs: Sequence[PairInput], n: int) -> tuple[OverlayPath, ...]:
@@ -53,7 +51,7 @@ def _notes(
     eps: Sequence[EpisodeGap], excluded: Sequence[ExcludedEpisode], config: GapConfig
 ) -> tuple[str, ...]:
     notes = []
-    thr_cm = 100 * config.z_threshold_m
+    thr_cm = 100 * config.contact_z_m
     for phase, side in ((Phase.CONTACT, "below"), (Phase.REACHING, "above")):
         empty = [e.episode_id for e in eps if e.total.phase(phase).frechet_m is None]
         if empty:
@@ -79,7 +77,7 @@ def compute_gap_report(
     excluded: Sequence[ExcludedEpisode] = (),
     sources: Mapping[str, str | None] | None = None,
     notes: Sequence[str] = (),
-    progress: ProgressFn | None = None,
+    progress: ProgressFn = no_progress,
 ) -> GapReport:
     """Compare every pair and aggregate (see the module docstring).
 
@@ -102,8 +100,7 @@ def compute_gap_report(
     eps: list[EpisodeGap] = []
     for i, p in enumerate(pairs):
         eps.append(episode_gap(p, cfg, n_chunks))
-        if progress is not None:
-            progress(i + 1, len(pairs), f"episode {p.episode_id}")
+        progress(Progress("comparing episodes", i + 1, len(pairs), f"episode {p.episode_id}"))
     c = cfg.confidence
     flags = [e.success for e in eps] + [x.success for x in excluded if x.success is not None]
     table = agg.table([e.total for e in eps], agg.success_rate(flags, c), c)

@@ -51,11 +51,11 @@ def overlays(report: GapReport, path: Path) -> Path | None:
         hspace=0.45,
         wspace=0.25,
     )
-    thr = report.config.z_threshold_m * CM
+    thr = report.config.contact_z_m * CM
     names = "xyz"
     for row, o in zip(axes, eps, strict=True):
         top, side = row
-        h = _side_axis(o, report.config.z_threshold_m)
+        h = _side_axis(o, report.config.contact_z_m)
         for ax, (i, j) in ((top, (0, 1)), (side, (h, 2))):
             ax.plot(
                 o.sim_xyz[:, i] * CM,

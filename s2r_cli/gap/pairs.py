@@ -26,45 +26,42 @@ Wrong input is one :class:`~s2r_cli.errors.S2RError` line: a session of neither 
 holds no bag, or was recorded from another expert set (same id, different task, targets or
 chunks); a baseline that was not recorded on ``sim``. An episode that cannot be compared
 (unreadable bag, no ``/tcp_pose``, aborted, stopped early) is listed in the report as excluded,
-unless ``strict``; if none can be compared, the first reasons are raised. The checks:
-:mod:`s2r_cli.gap.session_checks`.
+unless ``strict``; if none can be compared, the first reasons are raised. Which episodes count
+and why others are left out is the read side's one rule, shared with ``identify``,
+``export-lerobot`` and ``rank-agreement``: :mod:`s2r_cli.recorded`.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from s2r_cli.backends.realtime import RealtimeBound
-from s2r_cli.errors import InputError, S2RError, SessionError
-from s2r_cli.experts.expert_set import load_expert_set
+from s2r_cli.errors import RequestError, S2RError, SessionError
+from s2r_cli.experts.expert_set import ExpertSet, load_expert_set
 from s2r_cli.gap.inputs import ExcludedEpisode, PairInput
 from s2r_cli.gap.paths import measured_path, object_positions, sim_target_path, target_object
-from s2r_cli.gap.session_checks import (
+from s2r_cli.geometry.arrays import F64
+from s2r_cli.progress import ProgressFn, no_progress
+from s2r_cli.recorded.checks import (
     CHUNK_TOLERANCE,
     TARGET_TOLERANCE_M,
     Skip,
     check_identity,
-    check_same_experts,
-    open_session,
     read_bag,
-    realtime_problem,
 )
+from s2r_cli.recorded.reader import RecordedEpisode, read_session, recorded_episodes
+from s2r_cli.recorded.rule import EpisodeRule
+from s2r_cli.storage.session import Session
 
 __all__ = [
     "CHUNK_TOLERANCE",
     "TARGET_TOLERANCE_M",
     "LoadedPairs",
-    "ProgressFn",
     "load_pairs",
     "measured_path",
-    "realtime_problem",
     "sim_target_path",
     "target_object",
 ]
-
-ProgressFn = Callable[[int, int, str], None]
 
 
 @dataclass(frozen=True)
@@ -83,30 +80,31 @@ def load_pairs(
     baseline_dir: Path | str | None = None,
     *,
     strict: bool = False,
-    progress: ProgressFn | None = None,
-    min_sim_wall: float = RealtimeBound().min_sim_wall,
+    progress: ProgressFn = no_progress,
 ) -> LoadedPairs:
     """Pairs of every labelled session episode with its expert (see the module docstring).
-    Lab episodes whose real-time figures break ``min_sim_wall`` are excluded, saying why."""
+    Episodes the read side's rule leaves out (:mod:`s2r_cli.recorded`) are excluded, saying
+    why; the real-time bound is the one stored in the session."""
     experts = load_expert_set(Path(experts_dir))
-    session = open_session(Path(session_dir), "--session")
+    session = read_session(Path(session_dir), "session")
     baseline = None
     if baseline_dir is not None:
-        baseline = open_session(Path(baseline_dir), "--baseline")
+        baseline = read_session(Path(baseline_dir), "baseline")
         if baseline.info.backend != "sim":
-            raise InputError(
-                f"--baseline {baseline_dir}: recorded on {baseline.info.backend!r}; the baseline must be a "
-                "'sim' replay of the same experts (s2r replay --backend sim), the controller's tracking alone"
+            raise RequestError(
+                f"{{baseline}} {baseline_dir}: recorded on {baseline.info.backend!r}; the "
+                "baseline must be a 'sim' replay of the same experts (s2r replay --backend sim), "
+                "the controller's tracking alone"
             )
     entries = session.entries
     expert_ids = set(experts.episode_ids)
     common = [i for i in entries if i in expert_ids]
     if not common:
         raise SessionError(
-            f"{session_dir}: none of its {len(entries)} episode ids ({min(entries)}..{max(entries)}) is in "
+            f"{{session}} {session_dir}: none of its {len(entries)} episode ids ({min(entries)}..{max(entries)}) is in "
             f"the expert set {experts_dir} ({len(expert_ids)} episodes"
             + (f", ids {min(expert_ids)}..{max(expert_ids)})" if expert_ids else ")")
-            + ": wrong --experts?"
+            + ": wrong {experts}?"
         )
     notes: list[str] = []
     evaluation = session.info.kind == "evaluate"
@@ -142,80 +140,61 @@ def load_pairs(
     excluded: list[ExcludedEpisode] = []
     no_baseline: list[int] = []
     baseline_problems: list[str] = []
-    for n, (eid, entry) in enumerate(entries.items()):
-        if progress is not None:
-            progress(n + 1, len(entries), f"loading episode {eid}")
-        if eid not in expert_ids:
-            excluded.append(
-                ExcludedEpisode(eid, entry.task, f"no expert episode {eid} in {experts_dir}", None)
-            )
+    rule = EpisodeRule.of_session(session)
+    for rec in recorded_episodes(
+        session, rule, experts, strict=strict, progress=progress, stage="loading episodes"
+    ):
+        eid, entry = rec.episode_id, rec.entry
+        if rec.excluded is not None or rec.bag is None or rec.expert is None:
+            excluded.append(ExcludedEpisode(eid, entry.task, str(rec.excluded), rec.success))
             continue
-        labelled = entry.status in ("success", "failure")
-        success = entry.status == "success" if labelled else None
+        bag, ep = rec.bag, rec.expert
         try:
-            ep = experts.load(eid, with_images=False)
-            check_same_experts(session, experts, entry, ep)
-            if not labelled:
-                raise Skip(f"{entry.status}: {entry.reason or 'no reason given'}")
-            late = realtime_problem(entry, min_sim_wall)
-            if late is not None:
-                success = None  # a label from a run that was not real time does not count
-                raise Skip(late)
-            bag = read_bag(session, entry)
-            check_identity(session, experts, bag, ep, entry)
             t_s, T = measured_path(bag)
             sim, chunk = sim_target_path(ep)
             obj = target_object(ep.task, ep.object_names)
             init_real, final_real = object_positions(bag, ep.task)
-            b_t = b_T = b_success = None
-            if baseline is not None:
-                b_entry = baseline.entry(eid)
-                if b_entry is not None and b_entry.status in ("success", "failure") and b_entry.bag:
-                    try:
-                        b_bag = read_bag(baseline, b_entry)
-                        check_identity(baseline, experts, b_bag, ep, b_entry)
-                        b_t, b_T = measured_path(b_bag)
-                        b_success = b_entry.status == "success"
-                    except Skip as skip:
-                        baseline_problems.append(f"episode {eid}: {skip}")
-                    except SessionError:
-                        raise
-                    except S2RError as exc:
-                        if strict:
-                            raise
-                        baseline_problems.append(f"episode {eid}: {exc}")
-                if b_T is None:
-                    no_baseline.append(eid)
-            pairs.append(
-                PairInput(
-                    episode_id=eid,
-                    task=ep.task,
-                    instruction=ep.instruction,
-                    sim_T_base_tcp=sim,
-                    sim_chunk_index=chunk,
-                    real_t_s=t_s,
-                    real_T_base_tcp=T,
-                    success=bool(success),
-                    placement_error_m=entry.placement_error_m,
-                    object_final_sim=None if obj is None else ep.object_poses[-1, obj, :3],
-                    object_final_real=final_real,
-                    object_init_sim=None if obj is None else ep.init_object_poses[obj, :3],
-                    object_init_real=init_real,
-                    baseline_t_s=b_t,
-                    baseline_T_base_tcp=b_T,
-                    baseline_success=b_success,
-                )
-            )
         except SessionError:
             raise
-        except Skip as skip:
-            if strict and labelled:
-                raise SessionError(f"episode {eid}: {skip}") from None
-            excluded.append(ExcludedEpisode(eid, entry.task, str(skip), success))
         except S2RError as exc:
             if strict:
                 raise
-            excluded.append(ExcludedEpisode(eid, entry.task, str(exc), success))
+            excluded.append(ExcludedEpisode(eid, entry.task, str(exc), rec.success))
+            continue
+        b_t = b_T = b_success = None
+        if baseline is not None:
+            try:
+                b_t, b_T, b_success = _baseline_path(baseline, experts, rec)
+            except Skip as skip:
+                baseline_problems.append(f"episode {eid}: {skip}")
+            except SessionError:
+                raise
+            except S2RError as exc:
+                if strict:
+                    raise
+                baseline_problems.append(f"episode {eid}: {exc}")
+            if b_T is None:
+                no_baseline.append(eid)
+        pairs.append(
+            PairInput(
+                episode_id=eid,
+                task=ep.task,
+                instruction=ep.instruction,
+                sim_T_base_tcp=sim,
+                sim_chunk_index=chunk,
+                real_t_s=t_s,
+                real_T_base_tcp=T,
+                success=bool(rec.success),
+                placement_error_m=entry.placement_error_m,
+                object_final_sim=None if obj is None else ep.object_poses[-1, obj, :3],
+                object_final_real=final_real,
+                object_init_sim=None if obj is None else ep.init_object_poses[obj, :3],
+                object_init_real=init_real,
+                baseline_t_s=b_t,
+                baseline_T_base_tcp=b_T,
+                baseline_success=b_success,
+            )
+        )
     if not pairs:
         reasons = "; ".join(f"episode {x.episode_id}: {x.reason}" for x in excluded[:2])
         more = f" (and {len(excluded) - 2} more)" if len(excluded) > 2 else ""
@@ -235,3 +214,24 @@ def load_pairs(
         "executor": session.info.executor,
     }
     return LoadedPairs(tuple(pairs), tuple(excluded), tuple(notes), sources)
+
+
+def _baseline_path(
+    baseline: Session, experts: ExpertSet, rec: RecordedEpisode
+) -> tuple[F64 | None, F64 | None, bool | None]:
+    """``(t_s, T_base_tcp, success)`` of the sim baseline's replay of ``rec``'s expert
+    episode, all ``None`` where the baseline has no labelled, recorded one; :class:`Skip`
+    where the read side's rule leaves it out."""
+    entry = baseline.entry(rec.episode_id)
+    if entry is None or not entry.finished or not entry.bag or rec.expert is None:
+        return None, None, None
+    rule = EpisodeRule.of_session(baseline)
+    problem = rule.entry_problem(entry)
+    bag = read_bag(baseline, entry) if problem is None else None
+    if bag is not None:
+        problem = rule.bag_problem(bag)
+    if problem is not None or bag is None:
+        raise Skip(problem)
+    check_identity(baseline, experts, bag, rec.expert, entry)
+    t_s, T = measured_path(bag)
+    return t_s, T, entry.status == "success"

@@ -47,7 +47,7 @@ def caption(report: GapReport) -> str:
     cfg = report.config
     return (
         f"mean ± {100 * cfg.confidence:.0f}% CI over {report.table.n_episodes} episodes; "
-        f"paths resampled every {1000 * cfg.spacing_m:g} mm; phases split at z = {100 * cfg.z_threshold_m:g} cm; "
+        f"paths resampled every {1000 * cfg.spacing_m:g} mm; phases split at z = {100 * cfg.contact_z_m:g} cm; "
         "deviation: each real point to the nearest segment of the sim target path"
     )
 

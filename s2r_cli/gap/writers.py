@@ -15,7 +15,7 @@ from typing import Any, NamedTuple
 import pandas as pd
 
 from s2r_cli import __version__
-from s2r_cli.errors import InputError
+from s2r_cli.errors import InputError, RequestError
 from s2r_cli.gap import figures as figs
 from s2r_cli.gap.render import (
     DECOMPOSITION_HEADER,
@@ -35,6 +35,10 @@ FORMAT = "s2r-gap-report"
 FORMAT_VERSION = 1
 
 
+#: The report's JSON document, in the report folder (the file that makes a folder a report).
+REPORT_JSON = "report.json"
+
+
 class ReportFiles(NamedTuple):
     """What :func:`write_report` wrote."""
 
@@ -43,6 +47,20 @@ class ReportFiles(NamedTuple):
     csv: Path
     markdown: Path
     figures: dict[str, Path]
+
+    def moved_to(self, out_dir: Path) -> ReportFiles:
+        """The same files after their folder became ``out_dir``."""
+
+        def moved(p: Path) -> Path:
+            return out_dir / p.relative_to(self.out_dir)
+
+        return ReportFiles(
+            out_dir,
+            moved(self.json),
+            moved(self.csv),
+            moved(self.markdown),
+            {k: moved(v) for k, v in self.figures.items()},
+        )
 
 
 def report_dict(report: GapReport) -> dict[str, Any]:
@@ -133,7 +151,7 @@ def markdown(report: GapReport, figures: Mapping[str, Path], out_dir: Path) -> s
     L += _md_sources(report)
     L += [
         f"- episodes compared: {report.n_pairs}; not compared: {len(report.excluded)}",
-        f"- resampling spacing: {1000 * cfg.spacing_m:g} mm; z threshold: {100 * cfg.z_threshold_m:g} cm "
+        f"- resampling spacing: {1000 * cfg.spacing_m:g} mm; z threshold: {100 * cfg.contact_z_m:g} cm "
         f"(reaching above, contact at or below); confidence: {100 * cfg.confidence:g} %",
         "",
         "## Table I — sim target path vs real measured path",
@@ -294,10 +312,12 @@ def markdown(report: GapReport, figures: Mapping[str, Path], out_dir: Path) -> s
 
 
 def write_report(report: GapReport, out_dir: Path | str) -> ReportFiles:
-    """Write the report files into ``out_dir`` (created; existing report files are replaced)."""
+    """Write the report files into ``out_dir`` (created). The command writes into an empty
+    temporary folder (:func:`s2r_cli.gap.engine.gap_report`), so no file of an older report
+    is left beside these."""
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: exists and is not a folder; choose another --out")
+        raise RequestError(f"{{out}} {out}: exists and is not a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
         fig_dir = out / "figures"
@@ -308,7 +328,7 @@ def write_report(report: GapReport, out_dir: Path | str) -> ReportFiles:
                 path = draw(report, fig_dir / f"{name}.png")
                 if path is not None:
                     written[name] = path
-        json_path = out / "report.json"
+        json_path = out / REPORT_JSON
         json_path.write_text(
             json.dumps(report_dict(report), indent=2, allow_nan=False) + "\n", encoding="utf-8"
         )

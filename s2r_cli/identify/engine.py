@@ -12,15 +12,13 @@
 from __future__ import annotations
 
 import json
-import shutil
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from s2r_cli.config import Config, SimPhysicsConfig
-from s2r_cli.errors import InputError
+from s2r_cli.config import Config, SimPhysicsConfig, load_config
+from s2r_cli.errors import RequestError
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.identify.episodes import MeasuredEpisode, SkippedEpisode, load_measured
@@ -31,7 +29,9 @@ from s2r_cli.identify.split import split_episodes
 from s2r_cli.identify.study import Study, Trial
 from s2r_cli.parallel import ParallelSpec
 from s2r_cli.parallel.workers import Workers
+from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.storage.atomic import write_text_atomic
+from s2r_cli.storage.out_dir import OutMode, claim_out
 
 SETTINGS = "settings.json"
 OVERLAY = "identified.yaml"
@@ -40,6 +40,11 @@ RESULT = "identify.json"
 
 @dataclass(frozen=True)
 class IdentifyRequest:
+    """One identification study. The simulator is configured as the expert set was made,
+    with ``config`` (a YAML overlay) and ``set_`` (``section.key=value`` items) on top: they
+    set the starting ``sim.physics`` and the replay's sim settings. Field names are the
+    ``s2r identify`` parameters' (errors name them: :class:`~s2r_cli.errors.RequestError`)."""
+
     experts: Path
     session: Path
     out: Path
@@ -54,6 +59,21 @@ class IdentifyRequest:
     parallel: ParallelSpec = field(default_factory=ParallelSpec)
     resume: bool = False
     overwrite: bool = False
+    config: Path | None = None
+    set_: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if self.chaotic_above_m is not None and not self.chaotic_above_m > 0:
+            raise RequestError(
+                f"{{chaotic_above_m}} {self.chaotic_above_m}: expected a distance > 0 (m)"
+            )
+        if self.generations < 1:
+            raise RequestError(f"{{generations}} {self.generations}: expected a positive integer")
+        if self.population is not None and self.population < 4:
+            raise RequestError(
+                f"{{population}} {self.population}: expected at least 4 (CMA-ES recombines "
+                "the best half)"
+            )
 
 
 @dataclass(frozen=True)
@@ -90,10 +110,9 @@ class IdentifyResult:
     trials_per_min: float
 
 
-Progress = Callable[[str, int, int | None], None]
-
-
-def _settings(req: IdentifyRequest, start: SimPhysicsConfig) -> dict[str, Any]:
+def _settings(req: IdentifyRequest, config: Config) -> dict[str, Any]:
+    """What a resumed study must share with the one it continues."""
+    start = config.sim.physics
     return {
         "experts": str(req.experts.resolve()),
         "session": str(req.session.resolve()),
@@ -104,41 +123,31 @@ def _settings(req: IdentifyRequest, start: SimPhysicsConfig) -> dict[str, Any]:
         "held_out_fraction": req.held_out_fraction,
         "chaotic_above_m": req.chaotic_above_m,
         "start": start.model_dump(mode="json"),
+        "sim": config.sim.model_dump(mode="json"),
     }
 
 
 def _prepare(req: IdentifyRequest, settings: dict[str, Any]) -> None:
-    out = req.out
-    if req.resume and req.overwrite:
-        raise InputError("--resume and --overwrite exclude each other")
-    if out.exists() and not out.is_dir():
-        raise InputError(f"--out {out}: exists and is not a folder")
-    nonempty = out.is_dir() and any(out.iterdir())
-    if nonempty and not (req.resume or req.overwrite):
-        raise InputError(
-            f"--out {out}: folder is not empty; pass --resume to continue its study or "
-            "--overwrite to replace it"
-        )
-    if nonempty and req.overwrite:
-        if not (out / SETTINGS).is_file():
-            raise InputError(f"--out {out}: refusing to --overwrite a folder without {SETTINGS}")
-        shutil.rmtree(out)
-    if nonempty and req.resume:
-        path = out / SETTINGS
-        if not path.is_file():
-            raise InputError(f"--out {out}: cannot --resume, no {SETTINGS} there")
+    """The ``--out`` policy (:mod:`s2r_cli.storage.out_dir`); a resumed study must have been
+    started with the same settings."""
+    mode = claim_out(
+        req.out, marker=SETTINGS, what="a study", resume=req.resume, overwrite=req.overwrite
+    )
+    if mode is OutMode.RESUME:
+        path = req.out / SETTINGS
         try:
             old = json.loads(path.read_text(encoding="utf-8"))
         except ValueError:
-            raise InputError(f"{path}: not valid JSON; pass --overwrite to start again") from None
+            raise RequestError(
+                f"{path}: not valid JSON; pass {{overwrite}} to start again"
+            ) from None
         changed = sorted(k for k in settings if old.get(k) != settings[k])
         if changed:
-            raise InputError(
-                f"--out {out}: the study was started with other {', '.join(changed)}; resume "
-                "with the same arguments, or choose another --out"
+            raise RequestError(
+                f"{{out}} {req.out}: the study was started with other {', '.join(changed)}; "
+                "resume with the same arguments, or choose another {out}"
             )
-    out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out / SETTINGS, json.dumps(settings, indent=2) + "\n")
+    write_text_atomic(req.out / SETTINGS, json.dumps(settings, indent=2) + "\n")
 
 
 def _replay_held_out(
@@ -146,7 +155,7 @@ def _replay_held_out(
     episodes: tuple[MeasuredEpisode, ...],
     start: SimPhysicsConfig,
     identified: SimPhysicsConfig,
-    progress: Progress | None,
+    progress: ProgressFn,
 ) -> tuple[HeldOutEpisode, ...]:
     from s2r_cli.identify.replay import PhysicsReplayer
 
@@ -161,50 +170,37 @@ def _replay_held_out(
                     ep, episode_error(ep, before), episode_error(ep, after), before, after
                 )
             )
-            if progress is not None:
-                progress("held-out", n + 1, len(episodes))
+            progress(Progress("held-out episodes", n + 1, len(episodes)))
     finally:
         replayer.close()
     return tuple(out)
 
 
-def identify(req: IdentifyRequest, progress: Progress | None = None) -> IdentifyResult:
+def identify(req: IdentifyRequest, progress: ProgressFn = no_progress) -> IdentifyResult:
     """Run (or resume) the study of ``req`` and write its outputs in ``req.out``."""
     from s2r_cli.identify.study import evaluate, init_args, init_worker, sensitivities
     from s2r_cli.identify.writers import write_outputs
 
-    if req.chaotic_above_m is not None and not req.chaotic_above_m > 0:
-        raise InputError(f"--chaotic-above {req.chaotic_above_m}: expected a distance > 0 (m)")
-    if req.generations < 1:
-        raise InputError(f"--generations {req.generations}: expected a positive integer")
-    if req.population is not None and req.population < 4:
-        raise InputError(
-            f"--population {req.population}: expected at least 4 (CMA-ES recombines the best half)"
-        )
     req.parallel.check()
     t0 = time.perf_counter()
     experts = load_expert_set(req.experts)
     config = experts.config
+    if req.config is not None or req.set_:
+        config = load_config(req.config, req.set_, base=config)
     start = config.sim.physics
-    measured = load_measured(
-        req.experts,
-        req.session,
-        progress=None if progress is None else (lambda i, n: progress("loading", i, n)),
-    )
+    measured = load_measured(req.experts, req.session, progress=progress)
     fit_all, held_out = split_episodes(measured.episodes, req.held_out_fraction, req.seed)
-    _prepare(req, _settings(req, start))
+    _prepare(req, _settings(req, config))
     with Workers(req.parallel, init_worker, init_args(config, measured.episodes)) as workers:
-        if progress is not None:
-            progress("sensitivity", 0, None)
+        progress(Progress("sensitivity", 0, None))
         spread = sensitivities(workers, measured.episodes, start)
-        if progress is not None:
-            progress("sensitivity", len(spread), len(spread))
+        progress(Progress("sensitivity", len(spread), len(spread)))
         limit = req.chaotic_above_m
         chaotic = tuple(sorted(i for i, s in spread.items() if limit is not None and s > limit))
         fit = tuple(e for e in fit_all if e.episode_id not in chaotic)
         if not fit:
-            raise InputError(
-                f"--chaotic-above {limit}: every fit episode's outcome moves more than that "
+            raise RequestError(
+                f"{{chaotic_above_m}} {limit}: every fit episode's outcome moves more than that "
                 "under a 1 mm placement change ("
                 + ", ".join(f"{spread[e.episode_id]:.3f} m" for e in fit_all)
                 + "); raise it or record more episodes"
@@ -214,14 +210,9 @@ def identify(req: IdentifyRequest, progress: Progress | None = None) -> Identify
             req.out / "study", req.space, start, req.seed, req.generations, req.population
         )
         total = req.generations * study.population
-        if progress is not None:
-            progress("trials", len(study.trials), total)
+        progress(Progress("trials", len(study.trials), total))
         n_before, t_study = len(study.trials), time.perf_counter()
-        study.run(
-            workers,
-            fit,
-            None if progress is None else (lambda _t: progress("trials", len(study.trials), total)),
-        )
+        study.run(workers, fit, lambda _t: progress(Progress("trials", len(study.trials), total)))
     t_study = time.perf_counter() - t_study
     n_run = len(study.trials) - n_before
     best = study.best()

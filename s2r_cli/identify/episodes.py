@@ -9,25 +9,18 @@ joint sample. Loading checks the pairing (expert set, task, targets) with the sa
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from s2r_cli.backends.realtime import RealtimeBound
-from s2r_cli.errors import InputError, S2RError, SessionError
+from s2r_cli.errors import SessionError
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.gap.paths import target_object
-from s2r_cli.gap.session_checks import (
-    Skip,
-    check_identity,
-    check_same_experts,
-    open_session,
-    read_bag,
-    realtime_problem,
-)
 from s2r_cli.geometry.arrays import F64
+from s2r_cli.progress import ProgressFn, no_progress
+from s2r_cli.recorded.reader import read_session, recorded_episodes
+from s2r_cli.recorded.rule import EpisodeRule
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,66 +57,44 @@ class MeasuredSet:
 
 
 def load_measured(
-    experts_dir: Path,
-    session_dir: Path,
-    *,
-    min_sim_wall: float = RealtimeBound().min_sim_wall,
-    progress: Callable[[int, int], None] | None = None,
+    experts_dir: Path, session_dir: Path, *, progress: ProgressFn = no_progress
 ) -> MeasuredSet:
-    """Every labelled, real-time episode of ``session_dir`` that pairs with ``experts_dir``.
+    """Every episode of ``session_dir`` that pairs with ``experts_dir`` and counts by the read
+    side's rule (:mod:`s2r_cli.recorded`: a label, real time by the session's own bound, and
+    object poses in its bag); the others are skipped with the rule's reason.
 
-    Raises :class:`InputError` / :class:`SessionError` in one line when the session cannot be
-    used at all: not paired with the expert set, or no object poses (a real ``fr3`` cell has
-    none unless they were measured)."""
+    Raises :class:`RequestError` / :class:`SessionError` in one line when the session cannot
+    be used at all: not paired with the expert set, or no episode with object poses (a real
+    ``fr3`` cell has none unless it measured them)."""
     experts = load_expert_set(experts_dir)
-    session = open_session(session_dir, "--session")
+    session = read_session(session_dir, "session")
     entries = session.entries
-    ids = set(experts.episode_ids)
-    if not any(i in ids for i in entries):
+    if not any(i in experts.entries for i in entries):
         raise SessionError(
-            f"--session {session_dir}: none of its {len(entries)} episode ids is in the expert "
-            f"set {experts_dir}: pass the expert set the session replayed"
+            f"{{session}} {session_dir}: none of its {len(entries)} episode ids is in the "
+            f"expert set {experts_dir}: pass the expert set the session replayed as {{experts}}"
         )
+    rule = EpisodeRule.of_session(session, needs_objects=True)
     out: list[MeasuredEpisode] = []
     skipped: list[SkippedEpisode] = []
-    for n, (eid, entry) in enumerate(entries.items()):
-        if progress is not None:
-            progress(n + 1, len(entries))
-        try:
-            if eid not in ids:
-                raise Skip(f"no expert episode {eid} in {experts_dir}")
-            if entry.status not in ("success", "failure"):
-                raise Skip(f"{entry.status}: {entry.reason or 'no reason given'}")
-            late = realtime_problem(entry, min_sim_wall)
-            if late is not None:
-                raise Skip(late)
-            ep = experts.load(eid, with_images=False)
-            check_same_experts(session, experts, entry, ep)
-            bag = read_bag(session, entry)
-            check_identity(session, experts, bag, ep, entry)
-        except Skip as skip:
-            skipped.append(SkippedEpisode(eid, str(skip)))
+    for rec in recorded_episodes(
+        session, rule, experts, progress=progress, stage="loading episodes"
+    ):
+        bag, ep = rec.bag, rec.expert
+        if rec.excluded is not None or bag is None or ep is None:
+            skipped.append(SkippedEpisode(rec.episode_id, str(rec.excluded)))
             continue
-        except SessionError:
-            raise
-        except S2RError as exc:
-            skipped.append(SkippedEpisode(eid, str(exc)))
-            continue
-        if len(bag.object_poses) < 2:
-            raise InputError(
-                f"--session {session_dir}: episode {eid}'s bag {entry.bag} has no object poses "
-                "(/s2r/objects): identification compares simulated with measured cube motion; "
-                f"record a session on the lab (or measure the cubes on the {session.info.backend} cell)"
-            )
         pushed = target_object(ep.task, bag.object_names)
         if pushed is None:
-            skipped.append(SkippedEpisode(eid, f"task {ep.task!r} pushes no recorded object"))
+            skipped.append(
+                SkippedEpisode(rec.episode_id, f"task {ep.task!r} pushes no recorded object")
+            )
             continue
         t0 = float(bag.joint_t_s[0])
         keep = bag.object_t_s >= t0
         out.append(
             MeasuredEpisode(
-                episode_id=eid,
+                episode_id=rec.episode_id,
                 task=ep.task,
                 object_names=bag.object_names,
                 pushed=pushed,
@@ -137,5 +108,14 @@ def load_measured(
         )
     if not out:
         first = f": episode {skipped[0].episode_id}: {skipped[0].reason}" if skipped else ""
-        raise SessionError(f"--session {session_dir}: no episode can be used{first}")
+        no_poses = skipped and all("no object poses" in s.reason for s in skipped)
+        raise SessionError(
+            f"{session_dir}: no episode can be used{first}"
+            + (
+                "; identification compares simulated with measured cube motion: record a "
+                f"session on the lab (or measure the cubes on the {session.info.backend} cell)"
+                if no_poses
+                else ""
+            )
+        )
     return MeasuredSet(tuple(out), tuple(skipped))

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from s2r_cli.config import SimPhysicsConfig
-from s2r_cli.errors import InputError, choices
+from s2r_cli.errors import RequestError, choices
 from s2r_cli.geometry.arrays import F64
 
 
@@ -113,26 +113,28 @@ def parse_space(specs: Sequence[str]) -> ParameterSpace:
         key, _, bounds = spec.partition("=")
         key = key.strip()
         if key not in PARAMETERS:
-            raise InputError(f"--param {spec!r}: unknown parameter; valid: {choices(PARAMETERS)}")
+            raise RequestError(
+                f"{{param}} {spec!r}: unknown parameter; valid: {choices(PARAMETERS)}"
+            )
         p = PARAMETERS[key]
         if bounds:
             try:
                 lo_s, hi_s = bounds.split(":")
                 lo, hi = float(lo_s), float(hi_s)
             except ValueError:
-                raise InputError(
-                    f"--param {spec!r}: expected KEY=LOW:HIGH, e.g. {key}={p.low}:{p.high}"
+                raise RequestError(
+                    f"{{param}} {spec!r}: expected KEY=LOW:HIGH, e.g. {key}={p.low}:{p.high}"
                 ) from None
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise InputError(f"--param {spec!r}: expected finite bounds with LOW < HIGH")
+                raise RequestError(f"{{param}} {spec!r}: expected finite bounds with LOW < HIGH")
             if lo < p.limit_low or hi > p.limit_high or (p.log and lo <= 0):
-                raise InputError(
-                    f"--param {spec!r}: outside the physical bounds of {key} "
+                raise RequestError(
+                    f"{{param}} {spec!r}: outside the physical bounds of {key} "
                     f"[{p.limit_low:g}, {p.limit_high:g}]{' ' + p.unit if p.unit else ''}"
                     + (" (and > 0: searched on a log scale)" if p.log else "")
                 )
             p = Parameter(key, lo, hi, p.log, p.limit_low, p.limit_high, p.unit)
         if any(c.key == key for c in chosen):
-            raise InputError(f"--param {key}: given twice")
+            raise RequestError(f"{{param}} {key}: given twice")
         chosen.append(p)
     return ParameterSpace(tuple(chosen))

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from s2r_cli.errors import InputError
+from s2r_cli.errors import RequestError
 from s2r_cli.identify.episodes import MeasuredEpisode
 
 
@@ -17,7 +17,9 @@ def split_episodes(
     """``(fit, held_out)``: within each task, a seeded shuffle puts ``round(fraction * n)``
     episodes (at least one, when the task has two or more) in the held-out set."""
     if not 0.0 <= held_out_fraction < 1.0:
-        raise InputError(f"--held-out {held_out_fraction}: expected a fraction in [0, 1)")
+        raise RequestError(
+            f"{{held_out_fraction}} {held_out_fraction}: expected a fraction in [0, 1)"
+        )
     by_task: dict[str, list[MeasuredEpisode]] = defaultdict(list)
     for ep in sorted(episodes, key=lambda e: e.episode_id):
         by_task[ep.task].append(ep)
@@ -33,6 +35,8 @@ def split_episodes(
         for i, ep in enumerate(group):
             (held if i in chosen else fit).append(ep)
     if not fit:
-        raise InputError("no episode left to fit: lower --held-out or record more episodes")
+        raise RequestError(
+            "no episode left to fit: lower {held_out_fraction} or record more episodes"
+        )
     key = lambda e: e.episode_id  # noqa: E731
     return tuple(sorted(fit, key=key)), tuple(sorted(held, key=key))

@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from s2r_cli.errors import InputError, choices
+from s2r_cli.errors import InputError, RequestError, choices
 from s2r_cli.geometry.arrays import F64
 
 ENV_STATE_KEY = "observation.environment_state"
@@ -154,8 +154,8 @@ def parse_env_state(text: str | None) -> EnvStateSpec | None:
     wanted = [p.strip() for p in text.split(",") if p.strip()]
     bad = [p for p in wanted if p not in PARTS]
     if bad or len(set(wanted)) != len(wanted) or {"objects", "positions"} <= set(wanted):
-        raise InputError(
-            f"--env-state {text!r}: expected one of {', '.join(str(s) for s in _SPECS)} "
+        raise RequestError(
+            f"{{env_state}} {text!r}: expected one of {', '.join(str(s) for s in _SPECS)} "
             f"(parts {choices(PARTS)}; objects and positions exclude each other)"
         )
     return EnvStateSpec(

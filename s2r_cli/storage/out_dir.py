@@ -44,18 +44,21 @@ def claim_out(
     overwrite: bool = False,
     resumable: bool = True,
     clear: bool = True,
+    create: bool = True,
 ) -> OutMode:
     """Check ``out`` against the policy and prepare it; returns what the command does there.
 
     ``marker``: the file (relative to ``out``) that says the folder is this command's ``what``
     (e.g. ``"session.json"``, "a session"). ``resumable=False``: the command has no ``resume``.
-    ``clear=False``: on ``overwrite`` the folder is left for :func:`atomic_dir` to replace."""
+    ``clear=False``: on ``overwrite`` the folder is left for :func:`atomic_dir` to replace.
+    ``create=False``: a missing folder is not created (a writer that creates it itself)."""
     if resume and overwrite:
         raise RequestError("{resume} and {overwrite} exclude each other")
     if out.exists() and not out.is_dir():
         raise RequestError(f"{{out}} {out}: exists and is not a folder")
     if not (out.is_dir() and any(out.iterdir())):
-        out.mkdir(parents=True, exist_ok=True)
+        if create:
+            out.mkdir(parents=True, exist_ok=True)
         return OutMode.NEW
     ours = (out / marker).is_file()
     if resume:

@@ -8,10 +8,19 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from s2r_cli.cli.common import ConfigOpt, SetOpt, build_config, console, progress
-from s2r_cli.errors import InputError
-from s2r_cli.export import export_lerobot as export_engine
-from s2r_cli.export.exporter import ExportProgress
+from s2r_cli.cli.common import (
+    ConfigOpt,
+    OverwriteOpt,
+    SetOpt,
+    build_config,
+    console,
+    out_option,
+    resume_option,
+)
+from s2r_cli.cli.progress import progress_bars
+from s2r_cli.errors import RequestError
+from s2r_cli.export import ExportRequest, ExportSummary
+from s2r_cli.export import export_lerobot as run_export
 from s2r_cli.policy.env_state import parse_env_state
 
 
@@ -24,38 +33,37 @@ def _image_size(spec: str | None) -> tuple[int, int] | None:
         else:
             h = w = int(spec)
     except ValueError:
-        raise InputError(
-            f"--image-size {spec!r}: expected HxW (e.g. 224x224) or one integer"
+        raise RequestError(
+            f"{{image_size}} {spec!r}: expected HxW (e.g. 224x224) or one integer"
         ) from None
-    if h < 16 or w < 16:
-        raise InputError(f"--image-size {spec!r}: expected at least 16 pixels per side")
     return h, w
 
 
 def export_lerobot(
     source: Annotated[
         Path,
-        typer.Argument(
-            help="A replay/evaluation session folder or an expert set made with --images."
-        ),
-    ],
-    out: Annotated[
-        Path,
         typer.Option(
-            "--out", "-o", help="Dataset root (datasets/NAME); must not exist unless --resume."
+            "--source",
+            "-i",
+            help="A replay/evaluation session folder or an expert set made with --images.",
+            show_default=False,
         ),
     ],
+    out: Annotated[Path, out_option("Dataset root (datasets/NAME).")],
     repo_id: Annotated[
-        str, typer.Option("--repo-id", help="LeRobot repo id, e.g. local/s2r_push.")
+        str,
+        typer.Option("--repo-id", help="LeRobot repo id, e.g. local/s2r_push.", show_default=False),
     ],
     resume: Annotated[
-        bool, typer.Option("--resume", help="Append the source's episodes not yet exported.")
+        bool, resume_option("Append the source's episodes not yet exported to --out.")
     ] = False,
+    overwrite: OverwriteOpt = False,
     include_failures: Annotated[
         bool, typer.Option("--include-failures", help="Also export failed episodes.")
     ] = False,
     image_size: Annotated[
-        str | None, typer.Option(help="Output image size HxW (default: as recorded).")
+        str | None,
+        typer.Option(help="Output image size HxW (default: as recorded).", show_default=False),
     ] = None,
     env_state: Annotated[
         str | None,
@@ -66,6 +74,7 @@ def export_lerobot(
             "only), or task with one of them: task,objects, task,positions; any of these "
             "with ,time appends the action index since the episode start "
             "(e.g. task,objects,time).",
+            show_default=False,
         ),
     ] = None,
     images: Annotated[
@@ -78,36 +87,39 @@ def export_lerobot(
 
     Frames are taken at action boundaries: images, observation.state (TCP pose + gripper),
     observation.joints, and the action (dx dy dz qx qy qz qw g); task = the instruction.
-    --resume may append another source (co-training: a session onto an expert set's export)
-    when the features match.
+    A session's episodes count by the same rule as gap-report's and identify's (a label, real
+    time by the bound the session was recorded under): each one left out is listed with its
+    reason. --out must be empty unless --resume (append: also another source, e.g. co-training
+    a session onto an expert set's export, when the features match) or --overwrite.
 
     Examples:
 
-      s2r export-lerobot runs/lab_01 --out datasets/lab_01 --repo-id local/lab_01
+      s2r export-lerobot --source runs/lab_01 --out datasets/lab_01 --repo-id local/lab_01
 
-      s2r export-lerobot experts_img --out datasets/sim --repo-id local/sim --image-size 224x224
+      s2r export-lerobot -i experts_img -o datasets/sim --repo-id local/sim --image-size 224x224
 
-      s2r export-lerobot experts_img --out datasets/sim_state --repo-id local/sim_state \
+      s2r export-lerobot -i experts_img -o datasets/sim_state --repo-id local/sim_state \\
         --env-state task,objects --no-images
     """
     cfg = build_config(config, set_)
-    env = parse_env_state(env_state)
-    size = _image_size(image_size)
-    with progress() as bar:
-        job = bar.add_task("export", total=None, status="")
+    request = ExportRequest(
+        source=source,
+        out=out,
+        repo_id=repo_id,
+        resume=resume,
+        overwrite=overwrite,
+        include_failures=include_failures,
+        image_size=_image_size(image_size),
+        env_state=parse_env_state(env_state),
+        images=images,
+        export=cfg.export,
+    )
+    with progress_bars() as bars:
+        summary = run_export(request, bars)
+    _print(summary)
 
-        def on_progress(p: ExportProgress) -> None:
-            bar.update(
-                job,
-                total=p.total,
-                completed=p.done,
-                status=f"episode {p.episode_id}: {p.frames} frames",
-            )
 
-        summary = export_engine(
-            source, out, repo_id, resume=resume, include_failures=include_failures, image_size=size,
-            config=cfg.export, progress=on_progress, env_state=env, images=images,
-        )  # fmt: skip
+def _print(summary: ExportSummary) -> None:
     table = Table(title=f"export-lerobot -> {summary.out}", title_justify="left")
     for col in ("", "this run", "dataset total"):
         table.add_column(col, justify="right" if col else "left")
@@ -118,7 +130,9 @@ def export_lerobot(
     table.add_row("skipped", str(len(summary.skipped)), "")
     console.print(table)
     for s in summary.skipped:
-        console.print(f"  [yellow]skipped[/] episode {s.episode_id}: {s.reason}")
+        hint = " (--include-failures keeps it)" if s.failure else ""
+        console.print(f"  [yellow]skipped[/] episode {s.episode_id}: {s.reason}{hint}")
     console.print(
-        f"load it with: LeRobotDataset({summary.repo_id!r}, root={str(summary.out)!r}, video_backend='pyav')"
+        f"load it with: LeRobotDataset({summary.repo_id!r}, root={str(summary.out)!r}, "
+        "video_backend='pyav')"
     )

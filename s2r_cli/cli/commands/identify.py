@@ -6,10 +6,21 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.progress import TaskID
 from rich.table import Table
 
-from s2r_cli.cli.common import console, progress
+from s2r_cli.cli.common import (
+    ConfigOpt,
+    OverwriteOpt,
+    RayOpt,
+    SetOpt,
+    WorkersOpt,
+    console,
+    experts_option,
+    out_option,
+    resume_option,
+    session_option,
+)
+from s2r_cli.cli.progress import progress_bars
 from s2r_cli.identify.engine import IdentifyRequest, IdentifyResult
 from s2r_cli.identify.engine import identify as run_identify
 from s2r_cli.identify.params import DEFAULT_KEYS, PARAMETERS, parse_space
@@ -17,35 +28,29 @@ from s2r_cli.parallel import ParallelSpec
 
 
 def identify(
-    experts: Annotated[
-        Path, typer.Option("--experts", "-e", help="The expert set the session replayed.")
-    ],
+    experts: Annotated[Path, experts_option("The expert set the session replayed.")],
     session: Annotated[
-        Path,
-        typer.Option(
-            "--session", "-s", help="A replay session with object poses (lab, or a measured cell)."
-        ),
+        Path, session_option("A replay session with object poses (lab, or a measured cell).")
     ],
-    out: Annotated[
-        Path, typer.Option("--out", "-o", help="Output folder (study, overlay, report).")
-    ] = Path("fit"),
+    out: Annotated[Path, out_option("Output folder (study, overlay, report).")] = Path("fit"),
     param: Annotated[
         list[str] | None,
         typer.Option(
             "--param",
-            "-p",
             help="Fit this sim.physics key, optionally with bounds KEY=LOW:HIGH (repeat). "
             f"Default: {', '.join(DEFAULT_KEYS)}. Known: {', '.join(PARAMETERS)}.",
+            show_default=False,
         ),
     ] = None,
     generations: Annotated[int, typer.Option(help="CMA-ES generations.")] = 12,
     population: Annotated[
-        int | None, typer.Option(help="Candidates per generation (default 4 + 3 ln d).")
+        int | None,
+        typer.Option(help="Candidates per generation (default 4 + 3 ln d).", show_default=False),
     ] = None,
-    held_out: Annotated[
+    held_out_fraction: Annotated[
         float, typer.Option("--held-out", help="Fraction of each task's episodes held out.")
     ] = 0.5,
-    chaotic_above: Annotated[
+    chaotic_above_m: Annotated[
         float,
         typer.Option(
             "--chaotic-above",
@@ -54,35 +59,34 @@ def identify(
         ),
     ] = 0.01,
     seed: Annotated[int, typer.Option(help="Seed of the split and of CMA-ES.")] = 0,
-    workers: Annotated[
-        int, typer.Option("--workers", "-j", help="Worker processes for the trials.")
-    ] = 2,
-    ray: Annotated[
-        str | None,
-        typer.Option("--ray", help="Run the trials on a Ray cluster: 'auto' or HOST:PORT."),
-    ] = None,
-    resume: Annotated[
-        bool, typer.Option("--resume", help="Continue the interrupted study in --out.")
-    ] = False,
-    overwrite: Annotated[
-        bool, typer.Option("--overwrite", help="Replace the study in --out.")
-    ] = False,
+    workers: WorkersOpt = 2,
+    ray: RayOpt = None,
+    resume: Annotated[bool, resume_option("Continue the interrupted study in --out.")] = False,
+    overwrite: OverwriteOpt = False,
+    config: ConfigOpt = None,
+    set_: SetOpt = None,
 ) -> None:
     """Fit the simulator's physics (sim.physics) to a real session, checked on held-out episodes.
 
     Each trial replays the fit episodes' measured joints in PyBullet, with the cubes starting
     at their measured placements, and scores the simulated cubes against the measured ones
     (pushed cube final position + path Fréchet + the other cube's displacement). The lab's
-    own physics (lab.physics) is never written. Writes identified.yaml (a --config overlay),
-    identify.json, report.md and figures/.
+    own physics (lab.physics) is never written. The simulator is configured as the expert set
+    was made, with --config/--set on top (they set the starting sim.physics). Episodes count by
+    the same rule as gap-report's (a label, real time by the session's own bound) and must hold
+    object poses. Writes identified.yaml (a --config overlay), identify.json, report.md and
+    figures/.
 
     Examples:
 
       s2r identify --experts experts --session runs/lab --out fit
 
-      s2r identify -e experts -s runs/lab -p cube_lateral_friction=0.1:1.5 -p cube_mass_kg
+      s2r identify -e experts --session runs/lab --param cube_lateral_friction=0.1:1.5 \
+        --param cube_mass_kg
 
-      s2r identify -e experts -s runs/lab --out fit --resume   # after Ctrl-C
+      s2r identify -e experts --session runs/lab --out fit --resume   # after Ctrl-C
+
+      s2r identify -e experts --session runs/lab --set sim.physics.cube_mass_kg=0.3
 
       s2r generate-experts -n 4 --config fit/identified.yaml --out experts_fit
     """
@@ -94,21 +98,16 @@ def identify(
         generations=generations,
         population=population,
         seed=seed,
-        held_out_fraction=held_out,
-        chaotic_above_m=chaotic_above,
+        held_out_fraction=held_out_fraction,
+        chaotic_above_m=chaotic_above_m,
         parallel=ParallelSpec(workers=workers, ray_address=ray),
         resume=resume,
         overwrite=overwrite,
+        config=config,
+        set_=tuple(set_ or ()),
     )
-    with progress() as bar:
-        jobs: dict[str, TaskID] = {}
-
-        def on_progress(stage: str, done: int, total: int | None) -> None:
-            if stage not in jobs:
-                jobs[stage] = bar.add_task(stage, total=total, status="")
-            bar.update(jobs[stage], completed=done, total=total)
-
-        result = run_identify(request, on_progress)
+    with progress_bars() as bars:
+        result = run_identify(request, bars)
     _print(result)
 
 

@@ -1,20 +1,18 @@
-"""Is a session a real execution of this expert set? The checks of :mod:`s2r_cli.gap.pairs`.
+"""Is a session a real execution of this expert set? The pairing checks of the read side.
 
-A session must be a replay or an evaluation of the expert policy (:func:`open_session`); each
-of its episodes must be the expert's, by task (:func:`check_same_experts`) and by its targets
-(replay) or chunks (evaluation; :func:`check_identity`), and readable (:func:`read_bag`).
-Another expert set or policy is a :class:`~s2r_cli.errors.SessionError`; an episode that cannot
-be compared raises :class:`Skip` (it is listed as excluded).
+Each episode of a session read with an expert set must be the expert's, by task
+(:func:`check_same_experts`) and by its targets (replay) or chunks (evaluation;
+:func:`check_identity`), and its bag must be this episode's (:func:`read_bag`). Another expert
+set or policy is a :class:`~s2r_cli.errors.SessionError` (the whole session is wrong); an
+episode that cannot be compared raises :class:`Skip` (it is left out, with the reason).
 """
 
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 
-from s2r_cli.backends.realtime import RealtimeFigures
 from s2r_cli.errors import SessionError
 from s2r_cli.experts.episodes import ExpertEpisode
 from s2r_cli.experts.expert_set import ExpertSet
@@ -32,10 +30,10 @@ CHUNK_TOLERANCE = 1e-9
 
 
 class Skip(Exception):
-    """An episode that cannot be compared: it becomes an excluded episode (gap.inputs)."""
+    """An episode that cannot be used: it is left out, with this reason."""
 
 
-def _evaluation_policy(session: Session) -> str | None:
+def evaluation_policy(session: Session) -> str | None:
     """The policy of an evaluation session (``evaluation.json``), or ``None`` if unreadable."""
     # written next to session.json by ``s2r evaluate`` (docs/FORMATS.md, "Evaluation"); read
     # here only to name the policy in messages (imported here: the evaluate engine is heavy)
@@ -47,34 +45,6 @@ def _evaluation_policy(session: Session) -> str | None:
         return None
     policy = doc.get("policy") if isinstance(doc, dict) else None
     return policy if isinstance(policy, str) else None
-
-
-def open_session(path: Path, what: str) -> Session:
-    """The session at ``path`` (``what``: its option, for messages) if it can hold pairs."""
-    session = Session.open(path)
-    kind = session.info.kind
-    if kind == "evaluate" and session.info.experts is None:
-        policy = _evaluation_policy(session)
-        raise SessionError(
-            f"{path}: an evaluation"
-            + (f" of policy {policy!r}" if policy else "")
-            + " on sampled scenes, without an expert set: it has no sim path to compare with; "
-            f"{what} must be a replay (s2r replay) or an evaluation run with --policy expert, "
-            "and --experts the expert set that evaluation used (s2r evaluate --policy expert "
-            "--experts DIR)"
-        )
-    if kind not in ("replay", "evaluate"):
-        raise SessionError(
-            f"{path}: a {kind!r} session; {what} must be a replay of an expert set "
-            "(s2r replay) or an evaluation of --policy expert on it (s2r evaluate)"
-        )
-    if not session.entries:
-        raise SessionError(f"{path}: session holds no episodes (nothing was recorded)")
-    if all(e.bag is None for e in session.entries.values()):
-        raise SessionError(
-            f"{path}: session has no bags ({len(session.entries)} episode(s), all aborted before recording)"
-        )
-    return session
 
 
 def check_same_experts(
@@ -108,7 +78,7 @@ def _check_targets(
 
 def _not_expert(session: Session) -> str:
     source = f"session.json says experts: {session.info.experts}"
-    policy = _evaluation_policy(session)
+    policy = evaluation_policy(session)
     if policy is not None:
         source += f", evaluation.json says policy: {policy!r}"
     return (
@@ -157,35 +127,11 @@ def check_identity(
 
 
 def read_bag(session: Session, entry: EpisodeEntry) -> BagEpisode:
-    """The bag of a session episode, if it is this episode's and holds a path."""
+    """The bag of a session episode, if it is this episode's."""
     if entry.bag is None:
         raise Skip(f"no bag recorded ({entry.status}: {entry.reason or 'no reason given'})")
     bag = read_episode_bag(session.path / entry.bag, required=(tp.TCP_POSE,))
     bag_id = bag.metadata.get("episode_id")
     if bag_id is not None and bag_id != entry.episode_id:
         raise Skip(f"{bag.path}: holds episode {bag_id}, session.json says {entry.episode_id}")
-    if len(bag.tcp_t_s) < 2:
-        raise Skip(f"{bag.path}: {len(bag.tcp_t_s)} {tp.TCP_POSE} message(s), need at least 2")
     return bag
-
-
-def realtime_problem(entry: EpisodeEntry, min_sim_wall: float) -> str | None:
-    """Why an episode's real-time figures (lab) put it outside the bound, or ``None``: its loop
-    ran below ``min_sim_wall`` over a window, or broke the bound during a motion (an episode
-    recorded with the lab's abort switched off, or by an s2r without the abort). A lockstep
-    episode (``lab.clock=lockstep``) ran on the lab's own clock: its sim/wall ratio changes
-    nothing in it and is not held against it."""
-    if entry.realtime is None:
-        return None
-    try:
-        rt = RealtimeFigures.from_json(dict(entry.realtime))
-    except (KeyError, TypeError):
-        return "its real-time figures in session.json are incomplete"
-    if rt.violation:
-        return f"recorded although {rt.violation}"
-    if rt.clock == "wall" and rt.min_window_sim_wall < min_sim_wall:
-        return (
-            f"the lab ran below real time (sim/wall {rt.min_window_sim_wall:.2f} over a window, "
-            f"bound {min_sim_wall:g})"
-        )
-    return None

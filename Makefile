@@ -61,6 +61,7 @@ bench: install
 
 docs: install
 	$(BIN)/python docs/gen_cli.py > docs/cli.md
+	$(BIN)/python docs/gen_tree.py
 
 clean:
 	rm -rf $(DEMO) .pytest_cache .mypy_cache .ruff_cache

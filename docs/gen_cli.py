@@ -6,16 +6,20 @@ import sys
 
 from typer.testing import CliRunner
 
-from s2r_cli.cli.app import app
-
-COMMANDS = ("generate-experts", "calibrate", "replay", "evaluate", "serve-policy", "export-lerobot", "gap-report")
+from s2r_cli.cli.app import app, command_names
 
 
 def render() -> str:
     runner = CliRunner()
-    parts = ["# s2r command reference\n", "Generated from `--help` by `make docs`; do not edit by hand.\n"]
-    for args in ([], *([c] for c in COMMANDS)):
-        res = runner.invoke(app, [*args, "--help"], env={"COLUMNS": "100", "TERM": "dumb", "NO_COLOR": "1"}, terminal_width=100)
+    parts = [
+        "# s2r command reference\n",
+        "Generated from `--help` by `make docs`; do not edit by hand.\n",
+    ]
+    env = {"COLUMNS": "100", "TERM": "dumb", "NO_COLOR": "1"}
+    for args in ([], *([c] for c in command_names())):
+        res = runner.invoke(app, [*args, "--help"], env=env, terminal_width=100)
+        if res.exit_code != 0:
+            raise SystemExit(f"s2r {' '.join(args)} --help failed: {res.output}")
         parts.append(f"\n## `s2r {' '.join(args)}`\n\n```text\n{res.output.rstrip()}\n```\n")
     return "".join(parts)
 

@@ -4,8 +4,12 @@ and a repository that stands on its own (docs/ARCHITECTURE.md, "The tree")."""
 from __future__ import annotations
 
 import ast
+import importlib.util
 import re
 from pathlib import Path
+from types import ModuleType
+
+from s2r_cli.cli.app import command_names
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = REPO / "s2r_cli"
@@ -22,10 +26,24 @@ TOP_LEVEL = {
     "py.typed",
 }
 STAGES = {
-    "geometry", "execution", "backends", "storage", "recording", "experts", "rollout",
-    "evaluate", "policy", "export", "gap", "metrics", "cli", "config", "identify", "parallel",
+    "geometry",
+    "execution",
+    "backends",
+    "storage",
+    "recording",
+    "experts",
+    "rollout",
+    "evaluate",
+    "policy",
+    "export",
+    "gap",
+    "metrics",
+    "cli",
+    "config",
+    "identify",
+    "parallel",
     "recorded",
-}  # fmt: skip
+}
 
 
 def modules() -> dict[str, Path]:
@@ -164,3 +182,58 @@ def test_commands_reach_backends_and_rollouts_only_through_entry_points():
                     if a.name not in public
                 ]
     assert wrong == []
+
+
+def _doc_script(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, REPO / "docs" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _tree_paths(block: str) -> set[str]:
+    """The module and package paths a tree block names (two spaces of indent per level)."""
+    paths, stack = set(), []
+    for line in block.splitlines():
+        depth = (len(line) - len(line.lstrip())) // 2
+        name = line.split()[0]
+        stack[depth:] = [name.rstrip("/")]
+        paths.add("/".join(stack))
+    return paths
+
+
+def _architecture_block(heading: str) -> str:
+    text = (REPO / "docs" / "ARCHITECTURE.md").read_text(encoding="utf-8")
+    found = re.search(rf"^{re.escape(heading)}\n.*?```\n(.*?)```", text, re.S | re.M)
+    assert found is not None, heading
+    return found.group(1)
+
+
+def test_the_tree_in_the_architecture_names_every_module():
+    tree = _tree_paths(_architecture_block("## The tree"))
+    assert tree == _tree_paths(_doc_script("gen_tree").render()), (
+        "docs/ARCHITECTURE.md, The tree: stale, run `make docs`"
+    )
+
+
+def test_the_pipeline_in_the_architecture_shows_every_command():
+    shown = re.findall(r"^s2r ([a-z-]+)", _architecture_block("## The pipeline"), re.M)
+    assert sorted(shown) == sorted(command_names())
+
+
+def test_the_cli_reference_has_every_command():
+    text = (REPO / "docs" / "cli.md").read_text(encoding="utf-8")
+    assert tuple(re.findall(r"^## `s2r ([a-z-]+)`$", text, re.M)) == command_names()
+
+
+def test_no_module_keeps_its_own_formatting():
+    """``ruff format`` formats every module: no ``# fmt: skip`` / ``off``."""
+    pattern = re.compile(r"#\s*fmt:\s*(skip|off)")
+    hits = [
+        f"{p.relative_to(REPO)}:{i}"
+        for p in sorted(PKG.rglob("*.py"))
+        for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
+        if pattern.search(line)
+    ]
+    assert hits == []

@@ -8,10 +8,14 @@ import pytest
 from typer.main import get_command
 from typer.testing import CliRunner
 
-from s2r_cli.cli.app import EXAMPLE_WIDTH, app, help_text
+from s2r_cli.cli.app import EXAMPLE_WIDTH, app, command_names, help_text
 
 WIDTH = 80
-COMMANDS = tuple(get_command(app).commands)  # type: ignore[attr-defined]
+COMMANDS = command_names()
+#: a type shown as a metavar (typer's rich help: ``<bool>``, ``<path>``, ``<list[str]>``, ...)
+TYPE_METAVAR = re.compile(
+    r"<(bool|int|float|str|text|path|file|uuid|datetime|\w+ range|(list|tuple)\[[^>]*\])>"
+)
 #: A prose line that wraps onto the next must have been filled: rich wraps greedily, so only a
 #: hard line break in the source leaves a short line inside a paragraph.
 MIN_FILLED = 55
@@ -36,18 +40,18 @@ def _words(text: str) -> list[str]:
     return [w for w in text.split() if w != "\\"]
 
 
-def test_all_commands_are_checked() -> None:
-    assert set(COMMANDS) == {
-        "generate-experts",
-        "calibrate",
-        "replay",
-        "evaluate",
-        "serve-policy",
-        "export-lerobot",
-        "gap-report",
-        "rank-agreement",
-        "identify",
-    }
+def test_the_root_help_names_every_command() -> None:
+    assert set(COMMANDS) == set(get_command(app).commands)  # type: ignore[attr-defined]
+    described = " ".join(_description(_help()))
+    for command in COMMANDS:
+        assert re.search(rf"(?<![\w-]){command}(?![\w-])", described), command
+
+
+@pytest.mark.parametrize("command", ("", *COMMANDS))
+def test_help_shows_no_type_metavars(command: str) -> None:
+    output = _help(*([command] if command else []))
+    assert TYPE_METAVAR.findall(output) == []
+    assert re.search(r"--help +Show this message", output)  # a flag: nothing between
 
 
 @pytest.mark.parametrize("command", COMMANDS)

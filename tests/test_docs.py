@@ -3,6 +3,8 @@
 import importlib.util
 from pathlib import Path
 
+from s2r_cli.cli.app import command_names
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -18,14 +20,6 @@ def test_cli_reference_is_current():
 
 def test_every_command_has_examples_in_its_help():
     text = (ROOT / "docs" / "cli.md").read_text()
-    for command in (
-        "generate-experts",
-        "calibrate",
-        "replay",
-        "evaluate",
-        "serve-policy",
-        "export-lerobot",
-        "gap-report",
-    ):
+    for command in command_names():
         section = text.split(f"## `s2r {command}`", 1)[1].split("\n## ", 1)[0]
         assert "Example" in section, command

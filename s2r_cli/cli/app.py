@@ -10,14 +10,14 @@ from typing import TYPE_CHECKING, Any
 
 import typer
 from rich.markup import escape
-from typer.core import TyperGroup
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from s2r_cli import __version__
 from s2r_cli.cli.common import err_console
 from s2r_cli.errors import RequestError, S2RError
 
 if TYPE_CHECKING:  # typer runs on its vendored copy of click
-    from typer._click import Context
+    from typer._click import Context, Parameter
 
 #: The longest example line of a help text, indent included: at 80 columns, rich's panel
 #: padding leaves 78, and a wrapped command line would not be one to copy.
@@ -69,7 +69,44 @@ def _example_lines(line: str) -> list[str]:
     return head + lines
 
 
+class _Option(TyperOption):
+    """An option whose help shows no type: a flag nothing, a valued option its ``metavar``
+    (``auto|ADDRESS``) if it declares one."""
+
+    def display_type_rich(self, ctx: Context) -> str | None:
+        return None if self.is_flag else self.metavar
+
+
+class _Argument(TyperArgument):
+    """An argument whose help shows its name and help, no type."""
+
+    def display_type_rich(self, ctx: Context) -> str | None:
+        return None
+
+
+def untyped(params: list[Parameter]) -> list[Parameter]:
+    """``params`` with help that shows no type metavars (typer's rich help shows ``<bool>``,
+    ``<path>``, ``<list[str]>`` for each, which says nothing the help text does not): the one
+    place every command and the root take their parameters' help from."""
+    for param in params:
+        if type(param) is TyperOption:
+            param.__class__ = _Option
+        elif type(param) is TyperArgument:
+            param.__class__ = _Argument
+    return params
+
+
+class S2RCommand(TyperCommand):
+    """Every ``s2r`` command: its parameters' help without type metavars (:func:`untyped`)."""
+
+    def get_params(self, ctx: Context) -> list[Parameter]:
+        return untyped(super().get_params(ctx))
+
+
 class S2RGroup(TyperGroup):
+    def get_params(self, ctx: Context) -> list[Parameter]:
+        return untyped(super().get_params(ctx))
+
     def invoke(self, ctx: Context) -> Any:
         try:
             return super().invoke(ctx)
@@ -103,7 +140,9 @@ app = typer.Typer(
     name="s2r",
     help="Sim-to-real toolkit for chunk-based VLA policies on a Franka FR3.\n\n"
     "Pipeline: generate-experts -> calibrate/replay -> export-lerobot -> gap-report; "
-    "evaluate and serve-policy run trained policies on the same stack.",
+    "identify fits the simulator's physics to a real session; evaluate and serve-policy run "
+    "trained policies on the same stack, and rank-agreement checks that sim ranks policies "
+    "as the lab does.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -152,7 +191,13 @@ def _register() -> None:
         "rank-agreement": rank_agreement.rank_agreement,
     }
     for name, command in commands.items():
-        app.command(name, help=help_text(command.__doc__))(command)
+        app.command(name, cls=S2RCommand, help=help_text(command.__doc__))(command)
+
+
+def command_names() -> tuple[str, ...]:
+    """The registered commands in their order (the pipeline's): the one list that
+    ``docs/cli.md``, the root ``--help`` and the tests go by."""
+    return tuple(c.name for c in app.registered_commands if c.name)
 
 
 _register()

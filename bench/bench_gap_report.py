@@ -52,7 +52,7 @@ def main() -> None:
     warm_s = time.perf_counter() - t0
 
     def kernels_only() -> None:
-        thr = cfg.z_threshold_m
+        thr = cfg.contact_z_m
         for p in pairs:
             sim = np.ascontiguousarray(p.sim_T_base_tcp[:, :3])
             for meas in (p.real_T_base_tcp, p.baseline_T_base_tcp):

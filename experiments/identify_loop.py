@@ -153,7 +153,7 @@ def main() -> None:
                               "--out", str(e0), "--resume"))  # fmt: skip
     replay_stage(out, "replay", s2r("replay", "--experts", str(e0), "--backend", "lab",
                                     "--out", str(out / "lab"), "--resume"), out / "lab")  # fmt: skip
-    stage(out, "identify", s2r("identify", "-e", str(e0), "-s", str(out / "lab"), "--out",
+    stage(out, "identify", s2r("identify", "-e", str(e0), "--session", str(out / "lab"), "--out",
                                str(out / "fit"), "-j", j, "--seed", seed,
                                "--generations", str(args.generations), "--resume"))  # fmt: skip
     overlay = str(out / "fit" / "identified.yaml")

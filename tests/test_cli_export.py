@@ -31,7 +31,9 @@ def error_line(result) -> str:  # type: ignore[no-untyped-def]
 
 
 def export(source: Path, out: Path, repo_id: str, *extra: str):  # type: ignore[no-untyped-def]
-    return run("export-lerobot", "--source", str(source), "--out", str(out), "--repo-id", repo_id, *extra)
+    return run(
+        "export-lerobot", "--source", str(source), "--out", str(out), "--repo-id", repo_id, *extra
+    )
 
 
 def load_dataset(repo_id: str, root: Path):  # type: ignore[no-untyped-def]

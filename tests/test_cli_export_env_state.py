@@ -186,7 +186,9 @@ def test_env_state_values_and_co_training(sources: tuple[Path, Path], tmp_path: 
     assert rows[-1, 11 + 1] < rows[0, 11 + 1] - 0.05
 
     # co-training: the sim replay session appended with --resume
-    mismatch = run("export-lerobot", "--source", str(session), *common[:4], "--env-state", "task", "--resume")
+    mismatch = run(
+        "export-lerobot", "--source", str(session), *common[:4], "--env-state", "task", "--resume"
+    )
     assert (
         "features differ: the dataset has observation.environment_state task,objects, this run "
         "--env-state task; pass --env-state task,objects"
@@ -206,7 +208,9 @@ def test_env_state_values_and_co_training(sources: tuple[Path, Path], tmp_path: 
     assert both.shape[0] == 64 + len(bag.target_t_s)
     i_obj = asof_indices(bag.object_t_s, bag.target_t_s, 0.25)
     np.testing.assert_allclose(both[64:, 4:], bag.object_poses[i_obj].reshape(-1, 14), atol=1e-6)
-    again = run("export-lerobot", "--source", str(session), *common, "--resume")  # nothing new: kept
+    again = run(
+        "export-lerobot", "--source", str(session), *common, "--resume"
+    )  # nothing new: kept
     assert again.exit_code == 0 and "skipped" in again.output
 
 

@@ -19,8 +19,8 @@ from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.storage.session import Session
 
 runner = CliRunner()
-#: a small study; --chaotic-above 1 m keeps both episodes in whatever the lab's run made of them
-FAST = ("--generations", "1", "--population", "4", "-j", "1", "--chaotic-above", "1.0")
+#: a small study; --chaotic-above-m 1 keeps both episodes in whatever the lab's run made of them
+FAST = ("--generations", "1", "--population", "4", "-j", "1", "--chaotic-above-m", "1.0")
 
 
 def run(*args: str):  # type: ignore[no-untyped-def]
@@ -73,7 +73,7 @@ def strip_objects(session: Path, dest: Path) -> Path:
 @pytest.mark.slow
 def test_identify_writes_its_files_and_resumes(expert_set_two, lab_session, tmp_path):
     out = tmp_path / "fit"
-    args = ("identify", "-e", str(expert_set_two), "-s", str(lab_session), "--out", str(out))
+    args = ("identify", "-e", str(expert_set_two), "--session", str(lab_session), "--out", str(out))
     result = run(*args, *FAST)
     assert result.exit_code == 0, result.output
     assert "held-out pushed-cube final error" in result.output
@@ -107,7 +107,15 @@ def test_identify_writes_its_files_and_resumes(expert_set_two, lab_session, tmp_
 def test_identify_refuses_a_session_without_object_poses(expert_set_two, lab_session, tmp_path):
     bare = strip_objects(lab_session, tmp_path / "bare")
     line = error_line(
-        run("identify", "-e", str(expert_set_two), "-s", str(bare), "--out", str(tmp_path / "f"))
+        run(
+            "identify",
+            "-e",
+            str(expert_set_two),
+            "--session",
+            str(bare),
+            "--out",
+            str(tmp_path / "f"),
+        )
     )
     assert "has no object poses (/s2r/objects)" in line
     assert not (tmp_path / "f").exists()
@@ -116,7 +124,15 @@ def test_identify_refuses_a_session_without_object_poses(expert_set_two, lab_ses
 @pytest.mark.slow
 def test_identify_refuses_a_session_of_another_expert_set(expert_set, lab_session, tmp_path):
     line = error_line(
-        run("identify", "-e", str(expert_set), "-s", str(lab_session), "--out", str(tmp_path / "f"))
+        run(
+            "identify",
+            "-e",
+            str(expert_set),
+            "--session",
+            str(lab_session),
+            "--out",
+            str(tmp_path / "f"),
+        )
     )
     assert "was not replayed from this expert set" in line
 
@@ -127,12 +143,14 @@ def test_identify_bad_input_is_one_line(expert_set, tmp_path):
             "identify",
             "-e",
             str(expert_set),
-            "-s",
+            "--session",
             str(tmp_path / "nowhere"),
             "-o",
             str(tmp_path / "f"),
         )
     )
     assert "nowhere" in line
-    bounds = run("identify", "-e", str(expert_set), "-s", str(tmp_path), "-p", "cube_mass_kg=0:1")
+    bounds = run(
+        "identify", "-e", str(expert_set), "--session", str(tmp_path), "--param", "cube_mass_kg=0:1"
+    )
     assert "outside the physical bounds of cube_mass_kg [0.001, 10] kg" in error_line(bounds)

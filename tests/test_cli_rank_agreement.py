@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
 from s2r_cli.errors import InputError
+from s2r_cli.evaluate.ranking import PolicyOutcomes, mmrv, pearson, ranking_agreement
 from s2r_cli.evaluate.report import EvaluationIndex, EvaluationReport
-from s2r_cli.gap.ranking import PolicyOutcomes, mmrv, pearson, ranking_agreement
 from s2r_cli.storage.session import EpisodeEntry, Session
 from s2r_cli.tasks import ALL_TASKS
 
@@ -132,7 +132,24 @@ def test_rank_agreement_writes_table_json_and_figure(tmp_path: Path) -> None:
     )
     assert (out / "ranking.png").read_bytes()[:4] == b"\x89PNG"
     again = runner.invoke(app, ["rank-agreement", *pairs, "--out", str(out)])
-    assert again.exit_code == 1 and "output exists and is not empty" in again.output
+    assert again.exit_code == 1
+    assert f"error: --out {out}: folder is not empty; pass --overwrite to replace it" in " ".join(
+        again.output.split()
+    )
+    # --overwrite replaces the ranking whole: nothing of the old folder is left beside it
+    (out / "stale.txt").write_text("old")
+    replaced = runner.invoke(app, ["rank-agreement", *pairs, "--out", str(out), "--overwrite"])
+    assert replaced.exit_code == 0, replaced.output
+    assert sorted(p.name for p in out.iterdir()) == ["ranking.json", "ranking.png"]
+    # and a folder that is not a ranking is never replaced
+    other = tmp_path / "notes"
+    other.mkdir()
+    (other / "mine.txt").write_text("mine")
+    refused = runner.invoke(app, ["rank-agreement", *pairs, "--out", str(other), "--overwrite"])
+    assert refused.exit_code == 1 and "refusing to --overwrite a folder that is not a ranking" in (
+        " ".join(refused.output.split())
+    )
+    assert [p.name for p in other.iterdir()] == ["mine.txt"]
 
 
 def test_rank_agreement_refuses_mismatched_pairs(tmp_path: Path) -> None:
@@ -162,7 +179,7 @@ def test_policies_at_one_point_share_one_label(
 ) -> None:
     from matplotlib.axes import Axes
 
-    from s2r_cli.gap.ranking_report import scatter
+    from s2r_cli.evaluate.ranking_report import scatter
 
     pols = [
         PolicyOutcomes("expert", (1,) * 4, (1,) * 4),

@@ -109,7 +109,7 @@ def test_split_is_seeded_and_per_task():
         assert sum(e.task == task.name for e in held) == 2
     assert split_episodes(eps, 0.5, seed=3) == (fit, held)
     assert split_episodes(eps, 0.5, seed=4) != (fit, held)
-    with pytest.raises(InputError, match=r"--held-out 1.0: expected a fraction in \[0, 1\)"):
+    with pytest.raises(InputError, match=r"held_out_fraction 1.0: expected a fraction in \[0, 1\)"):
         split_episodes(eps, 1.0, 0)
 
 

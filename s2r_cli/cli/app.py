@@ -14,7 +14,7 @@ from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from s2r_cli import __version__
 from s2r_cli.cli.common import err_console
-from s2r_cli.errors import RequestError, S2RError
+from s2r_cli.errors import S2RError
 
 if TYPE_CHECKING:  # typer runs on its vendored copy of click
     from typer._click import Context, Parameter
@@ -111,7 +111,7 @@ class S2RGroup(TyperGroup):
         try:
             return super().invoke(ctx)
         except S2RError as exc:
-            line = exc.render(self._flags(ctx)) if isinstance(exc, RequestError) else str(exc)
+            line = exc.render(self._flags(ctx))
             err_console.print(
                 f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True
             )

@@ -266,6 +266,13 @@ class MetricsConfig(_Section):
     contact_z_m: float = Field(
         0.05, allow_inf_nan=False, description="z threshold: reaching above, contact below"
     )
+    confidence: float = Field(
+        0.95,
+        gt=0,
+        lt=1,
+        description="of every interval a report gives (gap-report's t and Wilson intervals, "
+        "rank-agreement's bootstrap)",
+    )
 
 
 class ExportConfig(_Section):

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from s2r_cli.errors import ExportError, RequestError
+from s2r_cli.errors import RequestError
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import (
     ExportEpisode,

@@ -5,7 +5,7 @@ by centimetres (measured on the lab's episodes). Such an episode scores a candid
 not by its physics, and an optimiser that chases it overfits. :func:`placement_spread_m`
 replays an episode under the start physics with the pushed cube's placement moved by
 ``delta_m`` along x and y (both signs) and returns the largest distance between the final
-positions; above ``--chaotic-above`` the episode is left out of the objective (it is still
+positions; above ``--chaotic-above-m`` the episode is left out of the objective (it is still
 replayed and reported on).
 """
 

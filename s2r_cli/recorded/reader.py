@@ -38,12 +38,15 @@ if TYPE_CHECKING:
 __all__ = ["RecordedEpisode", "read_session", "recorded_episodes"]
 
 
-def read_session(path: Path, field: str = "session", *, paired: bool = True) -> Session:
+def read_session(
+    path: Path, field: str = "session", *, paired: bool = True, bags: bool = True
+) -> Session:
     """The session at ``path``, given by request field ``field``, opened to be read.
 
     ``paired``: the reader compares it with an expert set, so it must be a replay or an
     evaluation of the expert policy on one (an evaluation on sampled scenes has no sim path).
-    It must hold at least one recorded bag."""
+    ``bags``: the reader reads recordings, so it must hold at least one bag (a reader of the
+    labels alone, like ``rank-agreement``, passes ``False``)."""
     session = Session.open(path)
     kind = session.info.kind
     if paired and kind == "evaluate" and session.info.experts is None:
@@ -58,7 +61,7 @@ def read_session(path: Path, field: str = "session", *, paired: bool = True) -> 
         )
     if not session.entries:
         raise SessionError(f"{path}: session holds no episodes (nothing was recorded)")
-    if all(e.bag is None for e in session.entries.values()):
+    if bags and all(e.bag is None for e in session.entries.values()):
         raise SessionError(
             f"{path}: session has no bags ({len(session.entries)} episode(s), all aborted "
             "before recording)"

@@ -66,15 +66,19 @@ class EpisodeRule:
     """Which recorded episodes count (see the module docstring).
 
     ``min_sim_wall``: the real-time bound (:meth:`of_session` reads the session's own);
+    ``needs_bag``: the reader reads the recording (``rank-agreement`` reads labels alone);
     ``needs_objects``: a bag must hold at least two ``/s2r/objects`` samples."""
 
     min_sim_wall: float = RealtimeBound().min_sim_wall
+    needs_bag: bool = True
     needs_objects: bool = False
 
     @classmethod
-    def of_session(cls, session: Session, *, needs_objects: bool = False) -> EpisodeRule:
+    def of_session(
+        cls, session: Session, *, needs_bag: bool = True, needs_objects: bool = False
+    ) -> EpisodeRule:
         """The rule of ``session``: the bound it was recorded under."""
-        return cls(min_sim_wall=_stored_bound(session), needs_objects=needs_objects)
+        return cls(_stored_bound(session), needs_bag=needs_bag, needs_objects=needs_objects)
 
     def label(self, entry: EpisodeEntry) -> bool | None:
         """The entry's success label where it counts: ``None`` when aborted, or when the run
@@ -90,7 +94,7 @@ class EpisodeRule:
         late = realtime_problem(entry, self.min_sim_wall)
         if late is not None:
             return late
-        if entry.bag is None:
+        if self.needs_bag and entry.bag is None:
             return f"no bag recorded ({entry.status}: {entry.reason or 'no reason given'})"
         return None
 

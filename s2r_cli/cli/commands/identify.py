@@ -48,12 +48,13 @@ def identify(
         typer.Option(help="Candidates per generation (default 4 + 3 ln d).", show_default=False),
     ] = None,
     held_out_fraction: Annotated[
-        float, typer.Option("--held-out", help="Fraction of each task's episodes held out.")
+        float,
+        typer.Option("--held-out-fraction", help="Fraction of each task's episodes held out."),
     ] = 0.5,
     chaotic_above_m: Annotated[
         float,
         typer.Option(
-            "--chaotic-above",
+            "--chaotic-above-m",
             help="Leave out of the fit the episodes whose simulated end moves more than this "
             "(m) when the cube's placement moves 1 mm (chaotic off-centre pushes).",
         ),

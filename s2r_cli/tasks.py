@@ -69,7 +69,7 @@ def parse_tasks(spec: str) -> tuple[Task, ...]:
         return ALL_TASKS
     wanted = [s.strip() for s in spec.split(",") if s.strip()]
     if not wanted:
-        raise InputError(f"--tasks {spec!r}: expected 'all' or task names: {choices(TASK_NAMES)}")
+        raise InputError(f"{{tasks}} {spec!r}: expected 'all' or task names: {choices(TASK_NAMES)}")
     picked = {task_by_name(n).name for n in wanted}
     return tuple(t for t in ALL_TASKS if t.name in picked)
 

@@ -107,7 +107,7 @@ def test_unreachable_ray_head_is_one_line_naming_the_address():
             ParallelSpec(ray_address=f"127.0.0.1:{port}"), work.init, (0,), work.add_offset, [1]
         )
     assert str(err.value) == (
-        f"--ray 127.0.0.1:{port}: cannot reach the Ray head (connection refused); "
+        f"ray 127.0.0.1:{port}: cannot reach the Ray head (connection refused); "
         "start one with `ray start --head` or pass its HOST:PORT"
     )
 
@@ -121,7 +121,7 @@ def test_a_silent_listener_is_not_a_ray_head(monkeypatch):
         with pytest.raises(ClusterError) as err:
             run_unordered(ParallelSpec(ray_address=address), work.init, (0,), work.add_offset, [1])
     assert str(err.value) == (
-        f"--ray {address}: cannot reach the Ray head (no answer within 0.5 s); "
+        f"ray {address}: cannot reach the Ray head (no answer within 0.5 s); "
         "start one with `ray start --head` or pass its HOST:PORT"
     )
 
@@ -131,7 +131,7 @@ def test_missing_ray_extra_says_how_to_install_it(monkeypatch):
     with pytest.raises(ClusterError) as err:
         run_unordered(ParallelSpec(ray_address="auto"), work.init, (0,), work.add_offset, [1])
     assert str(err.value) == (
-        "--ray auto: the Ray engine needs the optional ray extra: pip install 's2r[ray]'"
+        "ray auto: the Ray engine needs the optional ray extra: pip install 's2r[ray]'"
     )
 
 

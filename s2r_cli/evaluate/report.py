@@ -25,9 +25,8 @@ from s2r_cli.errors import S2RError, SessionError
 from s2r_cli.evaluate.closed_loop import Stop
 from s2r_cli.metrics.stats import wilson_interval
 from s2r_cli.storage.index import IndexFile, Record
-from s2r_cli.storage.session import EpisodeEntry, Session, Status
+from s2r_cli.storage.session import EVALUATION_FILE, EpisodeEntry, Session, Status
 
-EVALUATION_FILE = "evaluation.json"
 CONFIDENCE = 0.95
 
 

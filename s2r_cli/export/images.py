@@ -50,7 +50,7 @@ def episode_images(
         if img.shape[1:3] != (h, w) and hw_request is None:
             raise ExportError(
                 f"{where}: camera {cam!r} recorded {img.shape[1]}x{img.shape[2]}, the dataset holds "
-                f"{h}x{w}; pass an image size (--image-size {h}x{w}) to resize"
+                f"{h}x{w}; pass an image size ({{image_size}} {h}x{w}) to resize"
             )
         frames[cam] = _resize(img, (h, w))
     return frames

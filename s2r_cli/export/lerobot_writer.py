@@ -146,10 +146,10 @@ def _check_features(
     if have != want:
         raise ExportError(
             f"{out}: features differ: the dataset has observation.environment_state "
-            f"{have or 'none'}, this run --env-state {want or 'none'}; pass --env-state {have}"
+            f"{have or 'none'}, this run {{env_state}} {want or 'none'}; pass {{env_state}} {have}"
             if have
             else f"{out}: features differ: the dataset has no observation.environment_state, "
-            f"this run --env-state {want}; drop --env-state"
+            f"this run {{env_state}} {want}; drop {{env_state}}"
         )
     if images != bool(sidecar.cameras):
         cams = ", ".join(IMAGE_PREFIX + c for c in sorted(sidecar.cameras)) or "no images"

@@ -33,7 +33,7 @@ def import_ray(address: str) -> ModuleType:
         import ray
     except ImportError:
         raise ClusterError(
-            f"--ray {address}: the Ray engine needs the optional ray extra: {INSTALL_HINT}"
+            f"{{ray}} {address}: the Ray engine needs the optional ray extra: {INSTALL_HINT}"
         ) from None
     return ray
 
@@ -41,7 +41,7 @@ def import_ray(address: str) -> ModuleType:
 def split_address(address: str) -> tuple[str, int]:
     host, sep, port = address.rpartition(":")
     if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise InputError(f"--ray {address!r}: expected 'auto' or HOST:PORT of the Ray head")
+        raise InputError(f"{{ray}} {address!r}: expected 'auto' or HOST:PORT of the Ray head")
     return host.strip("[]"), int(port)
 
 
@@ -68,7 +68,7 @@ def probe_head(address: str, timeout_s: float | None = None) -> None:
         why = exc.strerror or str(exc)
     if why:
         raise ClusterError(
-            f"--ray {address}: cannot reach the Ray head ({why.lower()}); start one with "
+            f"{{ray}} {address}: cannot reach the Ray head ({why.lower()}); start one with "
             f"`ray start --head` or pass its HOST:PORT"
         )
 
@@ -91,15 +91,15 @@ def connect(address: str) -> Any:
         ray.init(address=address, log_to_driver=False, configure_logging=False)
     except ConnectionError:
         if address != "auto":
-            raise ClusterError(f"--ray {address}: cannot connect to the Ray cluster") from None
+            raise ClusterError(f"{{ray}} {address}: cannot connect to the Ray cluster") from None
         raise ClusterError(
-            "--ray auto: no Ray cluster found from this node (none started here with "
+            "{ray} auto: no Ray cluster found from this node (none started here with "
             "`ray start`, RAY_ADDRESS unset); pass the head's HOST:PORT"
         ) from None
     except Exception as exc:  # a version mismatch (RuntimeError), ...
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise ClusterError(
-            f"--ray {address}: cannot connect to the Ray cluster ({first})"
+            f"{{ray}} {address}: cannot connect to the Ray cluster ({first})"
         ) from None
     _connected = address
     return ray

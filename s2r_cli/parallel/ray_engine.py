@@ -100,14 +100,14 @@ def _get(ray: Any, address: str, ref: Any) -> Any:
         cause = exc.cause
         if isinstance(cause, Exception) and not isinstance(cause, ray.exceptions.RayError):
             raise cause from None
-        raise ClusterError(f"--ray {address}: a task failed ({_first_line(exc)})") from None
+        raise ClusterError(f"{{ray}} {address}: a task failed ({_first_line(exc)})") from None
     except ray.exceptions.WorkerCrashedError:
         raise ClusterError(
-            f"--ray {address}: a task's worker died {MAX_RETRIES + 1} times; giving up"
+            f"{{ray}} {address}: a task's worker died {MAX_RETRIES + 1} times; giving up"
         ) from None
     except ray.exceptions.RayError as exc:
         raise ClusterError(
-            f"--ray {address}: the cluster lost a task ({_first_line(exc)})"
+            f"{{ray}} {address}: the cluster lost a task ({_first_line(exc)})"
         ) from None
 
 

@@ -18,7 +18,7 @@ from s2r_cli.experts.episodes import ExpertEpisode
 from s2r_cli.experts.expert_set import ExpertSet
 from s2r_cli.recording import topics as tp
 from s2r_cli.recording.reader import BagEpisode, read_episode_bag
-from s2r_cli.storage.session import EpisodeEntry, Session
+from s2r_cli.storage.session import EVALUATION_FILE, EpisodeEntry, Session
 
 #: A session's /target_pose and the expert's targets must agree to this (metres): the replay
 #: sends the expert's targets unchanged, so anything larger means another expert set.
@@ -35,10 +35,7 @@ class Skip(Exception):
 
 def evaluation_policy(session: Session) -> str | None:
     """The policy of an evaluation session (``evaluation.json``), or ``None`` if unreadable."""
-    # written next to session.json by ``s2r evaluate`` (docs/FORMATS.md, "Evaluation"); read
-    # here only to name the policy in messages (imported here: the evaluate engine is heavy)
-    from s2r_cli.evaluate.report import EVALUATION_FILE
-
+    # written next to session.json by ``s2r evaluate``; read here only to name the policy
     try:
         doc = json.loads((session.path / EVALUATION_FILE).read_text(encoding="utf-8"))
     except (OSError, ValueError):

@@ -34,6 +34,9 @@ FORMAT_VERSION = 1
 INDEX_NAME = "session.json"
 #: The folder of the session's bags, in the session folder.
 BAGS_DIR = "bags"
+#: An evaluation session's plan and results (``s2r evaluate``; docs/FORMATS.md, "Evaluation"),
+#: beside the index: named here so that a reader of sessions need not import the evaluator.
+EVALUATION_FILE = "evaluation.json"
 
 Kind = Literal["replay", "evaluate"]
 Status = Literal["success", "failure", "aborted"]
@@ -46,6 +49,7 @@ IDENTITY_FIELDS: tuple[str, ...] = ("kind", "experts", "backend", "executor")
 
 __all__ = [
     "BAGS_DIR",
+    "EVALUATION_FILE",
     "FINISHED",
     "FORMAT",
     "FORMAT_VERSION",

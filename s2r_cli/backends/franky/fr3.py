@@ -225,7 +225,7 @@ class FR3Backend:
         driver_overrides: dict[str, Any] | None = None,
     ) -> None:
         if not robot_ip or not str(robot_ip).strip():
-            raise InputError("--robot-ip: empty; give the FR3's address, e.g. 172.16.0.2")
+            raise InputError("{robot_ip}: empty; give the FR3's address, e.g. 172.16.0.2")
         self.config = cfg
         self.host = str(robot_ip).strip()
         overrides = {"connect_timeout_s": connect_timeout_s, **(driver_overrides or {})}

@@ -22,6 +22,7 @@ from s2r_cli.identify.objective import episode_error
 from s2r_cli.identify.params import DEFAULT_KEYS, PARAMETERS, parse_space
 from s2r_cli.identify.replay import PhysicsReplayer
 from s2r_cli.identify.split import split_episodes
+from s2r_cli.progress import Progress
 from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.tasks import ALL_TASKS
 
@@ -167,8 +168,8 @@ def test_identification_shrinks_the_held_out_error_and_resumes(known_world, tmp_
     # Ctrl-C in the middle of the second generation, then --resume: the same study
     cut = IdentifyRequest(experts, real, tmp_path / "cut", space, generations=3, population=6)
 
-    def interrupt(stage: str, done: int, total: int | None) -> None:
-        if stage == "trials" and done == 8:
+    def interrupt(p: Progress) -> None:
+        if p.stage == "trials" and p.done == 8:
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):

@@ -51,7 +51,7 @@ def test_closing_the_generator_early_stops_the_pool():
 
 
 def test_bad_worker_count_is_one_line():
-    with pytest.raises(InputError, match=r"--workers 0: expected a positive integer"):
+    with pytest.raises(InputError, match=r"workers 0: expected a positive integer"):
         run_unordered(ParallelSpec(workers=0), work.init, (0,), work.add_offset, [1])
 
 

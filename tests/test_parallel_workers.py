@@ -52,5 +52,5 @@ def test_an_error_in_a_worker_reaches_the_caller_and_stops_the_pool():
 
 
 def test_bad_spec_is_one_line():
-    with pytest.raises(InputError, match="--workers 0: expected a positive integer"):
+    with pytest.raises(InputError, match="workers 0: expected a positive integer"):
         Workers(ParallelSpec(workers=0), _init, (0,))

@@ -96,6 +96,10 @@ class ExportError(S2RError):
     """A dataset export failed."""
 
 
+class PerceptionError(S2RError):
+    """A camera frame, a table-plane model or its calibration points are unusable."""
+
+
 class ClusterError(S2RError):
     """A Ray cluster could not be reached, lost the work, or the ``ray`` extra is missing."""
 

@@ -43,6 +43,7 @@ STAGES = {
     "identify",
     "parallel",
     "recorded",
+    "perception",
 }
 
 

@@ -2,12 +2,14 @@
 and ``--set`` overrides.
 
 - :mod:`~s2r_cli.config.sections`: the pydantic models, one per section, and :class:`Config`;
+- :mod:`~s2r_cli.config.perception`: the ``perception`` section (its own module: the size cap);
 - :mod:`~s2r_cli.config.checks`: the combinations that cannot work, one line per problem;
 - :mod:`~s2r_cli.config.loading`: ``configs/*.yaml``, ``--config FILE``, ``--set key=value``.
 """
 
 from s2r_cli.config.checks import EXPERT_SEGMENTS, TASK_COLORS
 from s2r_cli.config.loading import REPO_CONFIG_DIR, config_from_dict, load_config
+from s2r_cli.config.perception import PerceptionConfig, TablePlaneConfig
 from s2r_cli.config.sections import (
     SECTIONS,
     CameraConfig,
@@ -43,12 +45,14 @@ __all__ = [
     "LabConfig",
     "LabPhysicsConfig",
     "MetricsConfig",
+    "PerceptionConfig",
     "RecordingConfig",
     "RobotConfig",
     "SafetyConfig",
     "SceneConfig",
     "SimConfig",
     "SimPhysicsConfig",
+    "TablePlaneConfig",
     "TasksConfig",
     "Vec3",
     "config_from_dict",

@@ -12,6 +12,7 @@ from typing import Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from s2r_cli.config import checks
+from s2r_cli.config.perception import PerceptionConfig
 
 Vec3 = tuple[float, float, float]
 
@@ -322,6 +323,7 @@ class Config(_Section):
     recording: RecordingConfig = RecordingConfig()
     metrics: MetricsConfig = MetricsConfig()
     export: ExportConfig = ExportConfig()
+    perception: PerceptionConfig = PerceptionConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Self:

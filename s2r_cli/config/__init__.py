@@ -3,10 +3,12 @@ and ``--set`` overrides.
 
 - :mod:`~s2r_cli.config.sections`: the pydantic models, one per section, and :class:`Config`;
 - :mod:`~s2r_cli.config.perception`: the ``perception`` section (its own module: the size cap);
+- :mod:`~s2r_cli.config.calibrate`: the ``calibrate`` section (the pointer guide's tolerance);
 - :mod:`~s2r_cli.config.checks`: the combinations that cannot work, one line per problem;
 - :mod:`~s2r_cli.config.loading`: ``configs/*.yaml``, ``--config FILE``, ``--set key=value``.
 """
 
+from s2r_cli.config.calibrate import CalibrateConfig
 from s2r_cli.config.checks import EXPERT_SEGMENTS, TASK_COLORS
 from s2r_cli.config.loading import REPO_CONFIG_DIR, config_from_dict, load_config
 from s2r_cli.config.perception import PerceptionConfig, TablePlaneConfig
@@ -36,6 +38,7 @@ __all__ = [
     "REPO_CONFIG_DIR",
     "SECTIONS",
     "TASK_COLORS",
+    "CalibrateConfig",
     "CameraConfig",
     "Config",
     "CubeConfig",

@@ -12,6 +12,7 @@ from typing import Literal, Self
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from s2r_cli.config import checks
+from s2r_cli.config.calibrate import CalibrateConfig
 from s2r_cli.config.perception import PerceptionConfig
 
 Vec3 = tuple[float, float, float]
@@ -233,6 +234,15 @@ class LabConfig(_Section):
     placement_error_std_m: float = Field(0.012, ge=0, description="per-axis operator error")
     placement_error_max_m: float = Field(0.034, ge=0, description="paper's bound")
     pointing_height_m: float = Field(0.08, gt=0)
+    # the operator's hands (s2r_cli.backends.lab.operator): centring a cube between the lowered
+    # fingertips (camera calibration), and following the guide's told correction
+    centring_error_std_m: float = Field(0.0015, ge=0, description="per-axis, centred by eye")
+    correction_error_std_m: float = Field(
+        0.0015, ge=0, description="per-axis fresh error of a move by a told correction"
+    )
+    correction_scale_error: float = Field(
+        0.1, ge=0, description="relative over/undershoot of a told correction (std)"
+    )
     seed: int = 0
     clock: Literal["wall", "lockstep"] = Field(
         "wall",
@@ -324,6 +334,7 @@ class Config(_Section):
     metrics: MetricsConfig = MetricsConfig()
     export: ExportConfig = ExportConfig()
     perception: PerceptionConfig = PerceptionConfig()
+    calibrate: CalibrateConfig = CalibrateConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Self:

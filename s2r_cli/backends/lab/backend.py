@@ -35,6 +35,8 @@ import numpy as np
 from s2r_cli.backends.clock import Clock, LockstepClock, WallClock
 from s2r_cli.backends.franky.config import FrankyDriverConfig
 from s2r_cli.backends.franky.driver import FrankyDriver
+from s2r_cli.backends.lab.operator import LabOperator
+from s2r_cli.backends.lab.operator import draw_placement_error as draw_placement_error
 from s2r_cli.backends.lab.render import LabCamera, LabRenderer, LabRenderOptions
 from s2r_cli.backends.lab.scene import LabSceneExtras
 from s2r_cli.backends.lab.server import (
@@ -53,9 +55,6 @@ from s2r_cli.tasks import judge_success, task_by_name
 #: ``success_fn(task, initial_poses, final_poses) -> (success, one-line reason)``
 SuccessFn = Callable[[str, dict[str, F64], dict[str, F64]], tuple[bool, str]]
 
-#: Attempts to draw a placement error inside the bound before falling back to scaling.
-_MAX_DRAWS = 1000
-
 
 @dataclass(frozen=True)
 class Placement:
@@ -67,24 +66,14 @@ class Placement:
     error_m: float  # horizontal distance requested -> placed
 
 
-def draw_placement_error(rng: np.random.Generator, std_m: float, max_m: float) -> F64:
-    """A horizontal ``(dx, dy)`` error: isotropic Gaussian (``std_m`` per axis) truncated to the
-    disc of radius ``max_m`` (the paper's Cartesian-pointer bound, ~3.4 cm)."""
-    if std_m <= 0:
-        return np.zeros(2)
-    for _ in range(_MAX_DRAWS):
-        e = rng.normal(0.0, std_m, size=2)
-        if max_m <= 0 or float(np.linalg.norm(e)) <= max_m:
-            return e
-    return e * (max_m / float(np.linalg.norm(e)))
-
-
 class LabWorld:
     """:class:`~s2r_cli.backends.base.World` of the lab: ground truth and the operator's hands.
 
     ``place_object`` puts the cube, at rest, on the table at the requested ``(x, y)`` plus the
-    operator's error (:func:`draw_placement_error`, seeded by ``lab.seed`` or :meth:`reseed`);
-    its orientation is the requested one. Every placement is kept in :attr:`placements`.
+    operator's error (:class:`~s2r_cli.backends.lab.operator.LabOperator`, seeded by ``lab.seed``
+    or :meth:`reseed`); its orientation is the requested one. ``centre_object`` is the careful
+    placement between lowered fingertips, ``move_object`` a move by a told correction (guided
+    placement). Every placement is kept in :attr:`placements`.
     """
 
     def __init__(self, server: LabServer, cfg: Config, success_fn: SuccessFn | None = None) -> None:
@@ -92,27 +81,39 @@ class LabWorld:
         self._cfg = cfg
         self._success_fn = success_fn
         self.object_names: tuple[str, ...] = server.object_names
-        self._rng = np.random.default_rng(cfg.lab.seed)
+        self.operator = LabOperator(cfg.lab)
         self.placements: list[Placement] = []
 
     def reseed(self, seed: int) -> None:
         """Restart the operator's error sequence (e.g. per episode, so a resumed run matches)."""
-        self._rng = np.random.default_rng(seed)
+        self.operator.reseed(seed)
 
     def object_poses(self) -> dict[str, F64]:
         return self._server.object_poses()
 
     def place_object(self, name: str, T_base_object: F64) -> F64:
+        return self._put(name, T_base_object, self.operator.placement_error())
+
+    def centre_object(self, name: str, T_base_object: F64) -> F64:
+        """The operator centres ``name`` between the lowered fingertips (camera calibration):
+        the careful placement, ``lab.centring_error_std_m``."""
+        return self._put(name, T_base_object, self.operator.centring_error())
+
+    def move_object(self, name: str, correction_xy_m: F64, message: str) -> F64 | None:
+        """The operator moves ``name`` as the guide says (``message``, by ``correction_xy_m``),
+        with the error of :meth:`LabOperator.correction_move`; returns where it went."""
+        pose = self.object_poses()[name].copy()
+        pose[:2] += self.operator.correction_move(correction_xy_m)
+        return self._put(name, pose, np.zeros(2))
+
+    def _put(self, name: str, T_base_object: F64, error_xy_m: F64) -> F64:
         if name not in self.object_names:
             raise BackendError(
                 f"lab has no object {name!r}; objects: {', '.join(self.object_names)}"
             )
         requested = check_pose(T_base_object, f"placement of {name}")
-        err = draw_placement_error(
-            self._rng, self._cfg.lab.placement_error_std_m, self._cfg.lab.placement_error_max_m
-        )
         target = requested.copy()
-        target[:2] += err
+        target[:2] += error_xy_m
         target[2] = self._cfg.scene.cube_size_m / 2  # the operator puts it down on the table
         placed = self._server.place(name, target)
         self.placements.append(

@@ -29,6 +29,12 @@ from s2r_cli.geometry.arrays import F64
 
 NDArrayBool = np.ndarray[Any, np.dtype[np.bool_]]
 
+#: Where a backend's renderer draws the ideal pinhole point ``(u, v)``: at ``(u + du, v + dv)``.
+#: MuJoCo (``lab``) follows the pinhole to < 0.1 px; PyBullet's TinyRenderer (``sim``) draws
+#: about half a pixel right and up (measured on rendered cubes and flat squares:
+#: docs/ARCHITECTURE.md, "Perception"), 2-3 mm on the table at 256x256.
+RENDERER_PIXEL_OFFSET_PX: dict[str, tuple[float, float]] = {"sim": (0.5, -0.5), "lab": (0.0, 0.0)}
+
 #: fewest points a homography fit takes (8 unknowns, 2 equations per point)
 MIN_FIT_POINTS = 4
 
@@ -66,7 +72,7 @@ def camera_rays(camera: CameraConfig) -> tuple[F64, F64]:
     return eye, M
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TablePlane:
     """Pixels ``(u, v)`` to base-frame ``(x, y)`` metres on the plane ``z = z_m``, for an image
     of ``width x height`` pixels: ``[x, y, 1] ~ H_px_to_table @ [u, v, 1]``."""
@@ -95,15 +101,35 @@ class TablePlane:
         object.__setattr__(self, "width", int(self.width))
         object.__setattr__(self, "height", int(self.height))
 
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, TablePlane):
+            return NotImplemented
+        return (self.z_m, self.width, self.height) == (other.z_m, other.width, other.height) and (
+            bool(np.array_equal(self.H_px_to_table, other.H_px_to_table))
+        )
+
+    def __hash__(self) -> int:
+        return hash((self.H_px_to_table.tobytes(), self.z_m, self.width, self.height))
+
     @classmethod
-    def from_camera(cls, camera: CameraConfig, z_m: float) -> TablePlane:
-        """The exact model of the configured pinhole camera on the plane ``z = z_m``."""
+    def from_camera(
+        cls,
+        camera: CameraConfig,
+        z_m: float,
+        *,
+        pixel_offset_px: tuple[float, float] = (0.0, 0.0),
+    ) -> TablePlane:
+        """The exact model of the configured pinhole camera on the plane ``z = z_m``, for a
+        renderer that draws the pinhole's point ``(u, v)`` at ``(u, v) + pixel_offset_px``
+        (:data:`RENDERER_PIXEL_OFFSET_PX`)."""
         eye, M = camera_rays(camera)
         dz = z_m - eye[2]
         if abs(dz) < 1e-9:
             raise PerceptionError(f"table plane z_m={z_m}: the camera's eye is on that plane")
         A = np.array([[dz, 0.0, eye[0]], [0.0, dz, eye[1]], [0.0, 0.0, 1.0]])
-        return cls(A @ M, z_m, camera.width, camera.height)
+        du, dv = pixel_offset_px
+        shift = np.array([[1.0, 0.0, -du], [0.0, 1.0, -dv], [0.0, 0.0, 1.0]])
+        return cls(A @ M @ shift, z_m, camera.width, camera.height)
 
     @classmethod
     def fit(
@@ -183,10 +209,13 @@ class TablePlane:
         )
 
 
-def configured_table_plane(config: Config) -> TablePlane:
+def configured_table_plane(config: Config, backend: str | None = None) -> TablePlane:
     """The exact model of ``config.camera`` on the cube-top plane ``z = scene.cube_size_m``
-    (the height perception maps the top face at): the model of ``sim`` and ``lab``."""
-    return TablePlane.from_camera(config.camera, config.scene.cube_size_m)
+    (the height perception maps the top face at): the model of ``sim`` and ``lab``.
+    ``backend``: whose renderer draws the frames (its :data:`RENDERER_PIXEL_OFFSET_PX`);
+    None: the ideal pinhole."""
+    offset = RENDERER_PIXEL_OFFSET_PX.get(backend or "", (0.0, 0.0))
+    return TablePlane.from_camera(config.camera, config.scene.cube_size_m, pixel_offset_px=offset)
 
 
 def table_plane_of(config: Config) -> TablePlane | None:

@@ -7,3 +7,5 @@ max_guide_rounds: 6
 centring_clearance_m: 0.01
 # ... and the pointer backs off this far towards the robot, out of the camera's view, before the frame
 park_back_m: 0.15
+# ... and up to this height (TCP z)
+park_z_m: 0.3

@@ -144,6 +144,16 @@ RobotIpOpt = Annotated[
 CameraOpt = Annotated[
     str | None, typer.Option("--camera", help="OpenCV camera index or path (fr3 backend).")
 ]
+ObjectsOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--objects",
+        help="Where object poses come from: truth (the world's own; sim, lab) or camera "
+        "(perceived in the frames; on fr3 the only source, and it needs a camera calibration). "
+        "Default: truth on sim and lab, camera on a calibrated fr3.",
+        show_default=False,
+    ),
+]
 
 
 def build_config(config: Path | None, overrides: list[str] | None) -> Config:

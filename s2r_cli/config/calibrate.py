@@ -6,6 +6,13 @@ from __future__ import annotations
 
 from pydantic import BaseModel, ConfigDict, Field
 
+#: what ``fr3`` lacks without a camera calibration, said once by every refusal of something
+#: that reads object poses there (``--objects camera``, a pose-reading policy, identification)
+NO_CAMERA_CALIBRATION = (
+    "fr3 has no camera calibration (perception.table_plane): run `s2r calibrate "
+    "--table-plane --backend fr3 --out camera.yaml` and pass --config camera.yaml"
+)
+
 
 class CalibrateConfig(BaseModel):
     """How the pointer guide places and checks the objects."""
@@ -35,4 +42,7 @@ class CalibrateConfig(BaseModel):
         ge=0,
         description="camera calibration: the pointer retracts this far towards the robot, "
         "out of the camera's view of the cube, before the frame",
+    )
+    park_z_m: float = Field(
+        0.30, gt=0, description="camera calibration: ... and up to this height (TCP z)"
     )

@@ -47,6 +47,12 @@ from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.policy.base import Policy
 from s2r_cli.policy.spec import PolicyResources, make_policy, parse_spec
 from s2r_cli.progress import Progress, ProgressFn, no_progress
+from s2r_cli.rollout.camera_world import (
+    object_source,
+    reads_object_poses,
+    require_object_poses,
+    with_objects,
+)
 from s2r_cli.rollout.episode import (
     EpisodeSpec,
     SessionKey,
@@ -73,8 +79,10 @@ class EvaluateRequest:
     whole episode as a replay does); ``guide``: place objects with the pointer guide (``None``:
     on ``fr3`` only); ``device`` / ``api_key``: for a ``lerobot:`` / ``ws://`` policy;
     ``resume`` / ``overwrite``: the ``out`` policy
-    (:func:`~s2r_cli.rollout.episode.claim_session`); ``robot_ip`` / ``camera``: fr3 only.
-    Validated when built (errors name the fields).
+    (:func:`~s2r_cli.rollout.episode.claim_session`); ``robot_ip`` / ``camera``: fr3 only;
+    ``objects``: where the object poses the policy and the success label read come from
+    (:func:`~s2r_cli.rollout.camera_world.object_source`). Validated when built (errors name
+    the fields).
     """
 
     policy: str | Policy
@@ -93,8 +101,10 @@ class EvaluateRequest:
     overwrite: bool = False
     robot_ip: str | None = None
     camera: str | None = None
+    objects: str | None = None
 
     def __post_init__(self) -> None:
+        object_source(self.backend, self.objects, self.config)
         if self.backend not in BACKENDS:
             raise RequestError(f"{{backend}} {self.backend!r}: expected {choices(BACKENDS)}")
         if self.trials < 1:
@@ -106,6 +116,11 @@ class EvaluateRequest:
                 "{policy} expert needs {experts} DIR (the expert set whose episodes it replays)"
             )
         object.__setattr__(self, "out", Path(self.out))
+
+    @property
+    def source(self) -> str | None:
+        """Where the object poses come from (:func:`object_source`)."""
+        return object_source(self.backend, self.objects, self.config)
 
     @property
     def is_expert(self) -> bool:
@@ -190,9 +205,13 @@ def evaluate_policy(request: EvaluateRequest, progress: ProgressFn = no_progress
     # before the policy loads or connects: a refused folder costs no model load
     check_session(request.out, key, resume=request.resume, overwrite=request.overwrite)
 
+    if isinstance(request.policy, str) and parse_spec(request.policy).kind == "scripted":
+        require_object_poses(request.source, f"{{policy}} {request.policy}")
     policy = _open_policy(request)
     try:
         meta = plain_metadata(policy.metadata)  # numpy converted, NaN null, other objects text
+        if reads_object_poses(meta):  # before the robot connects: fr3 without a calibration
+            require_object_poses(request.source, f"{{policy}} {identity}")
         size = meta.get("chunk_size")
         k = config.expert.k_actions
         if isinstance(size, int) and not isinstance(size, bool) and size < k:
@@ -285,7 +304,7 @@ def _run_trials(
     config, plan = request.config, report.plan
     results: list[EvaluatedTrial] = []
     options = BackendOptions(request.robot_ip, request.camera)
-    backend = open_backend(request.backend, config, options)
+    backend = with_objects(open_backend(request.backend, config, options), request.source, config)
     try:
         runner = EpisodeRunner(backend, config, say)
         scenes = None

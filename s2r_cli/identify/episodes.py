@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from s2r_cli.errors import SessionError
+from s2r_cli.config.calibrate import NO_CAMERA_CALIBRATION
+from s2r_cli.errors import RequestError, SessionError
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.gap.paths import target_object
 from s2r_cli.geometry.arrays import F64
@@ -68,6 +69,12 @@ def load_measured(
     ``fr3`` cell has none unless it measured them)."""
     experts = load_expert_set(experts_dir)
     session = read_session(session_dir, "session")
+    calibration = (session.info.config.get("perception") or {}).get("table_plane")
+    if session.info.backend == "fr3" and calibration is None:
+        raise RequestError(
+            f"{{session}} {session_dir}: identification reads object poses: {NO_CAMERA_CALIBRATION} "
+            "when recording the session"
+        )
     entries = session.entries
     if not any(i in experts.entries for i in entries):
         raise SessionError(

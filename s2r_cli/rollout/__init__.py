@@ -1,4 +1,5 @@
-"""Rollouts on a robot backend: the entry points of ``s2r replay`` and ``s2r calibrate``.
+"""Rollouts on a robot backend: the entry points of ``s2r replay`` and ``s2r calibrate``
+(an expert's scene, or the camera's table plane).
 
 The CLI imports only what is listed here (``tests/test_architecture.py``); the episode path
 behind them (``runner``, ``episode``, the pointer guide) is the engine's own.
@@ -10,6 +11,12 @@ from s2r_cli.rollout.calibrate_episode import (
     ObjectPlacement,
     calibrate_episode,
 )
+from s2r_cli.rollout.camera_calibration import (
+    CalibrationPoint,
+    CameraCalibrationRequest,
+    CameraCalibrationResult,
+    calibrate_camera,
+)
 from s2r_cli.rollout.replay import (
     PlannedEpisode,
     ReplayRequest,
@@ -20,10 +27,14 @@ from s2r_cli.rollout.replay import (
 __all__ = [
     "CalibrateRequest",
     "CalibrateResult",
+    "CalibrationPoint",
+    "CameraCalibrationRequest",
+    "CameraCalibrationResult",
     "ObjectPlacement",
     "PlannedEpisode",
     "ReplayRequest",
     "ReplayResult",
+    "calibrate_camera",
     "calibrate_episode",
     "replay_session",
 ]

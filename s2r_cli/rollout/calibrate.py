@@ -3,11 +3,15 @@
 For each object (of an expert episode, or of a sampled evaluation scene: :class:`PlacementTargets`):
 the TCP moves above the object's target position, descends to pointing height, the operator places
 the object under the gripper and confirms, and the robot retracts. In the lab the operator is simulated, with a placement error, and the
-true placement is known and recorded; with a human operator it is not.
+true placement is known and recorded; with a human operator it is not. Where the object poses
+come from the camera (``--objects camera``), each placement is then guided
+(:mod:`s2r_cli.rollout.guided_placement`): the camera measures the cube and the operator moves it
+as told until it is within ``calibrate.placement_tolerance_m``; the measured pose is recorded.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -19,6 +23,8 @@ from s2r_cli.config import Config
 from s2r_cli.execution.executor import Executor
 from s2r_cli.execution.moves import move_tcp_through
 from s2r_cli.geometry.arrays import F64
+from s2r_cli.rollout.camera_world import CameraWorld
+from s2r_cli.rollout.guided_placement import guide_placement
 
 StepFn = Callable[[str], None]
 
@@ -26,13 +32,25 @@ StepFn = Callable[[str], None]
 @dataclass(frozen=True)
 class ObjectPlacement:
     name: str
-    T_base_sim: F64  # where the expert's simulated object was
+    T_base_sim: F64  # where the expert's simulated object was (the target)
     T_base_placed: F64 | None  # where the operator really put it (None: unknown, human)
+    T_base_measured: F64 | None = None  # where the camera saw it last (guided placement)
+    guide_rounds: int | None = None  # corrections asked (None: not guided)
+    guided_within: bool | None = None  # the guide ended within the tolerance
+
+    @property
+    def measured_error_m(self) -> float | None:
+        """Target to the camera's measurement (guided placement), else ``None``."""
+        if self.T_base_measured is None:
+            return None
+        return float(np.linalg.norm(self.T_base_measured[:2] - self.T_base_sim[:2]))
 
     @property
     def error_m(self) -> float | None:
+        """Target to the true placement where the world knows it, else to the camera's
+        measurement (a real cell with guided placement), else ``None``."""
         if self.T_base_placed is None:
-            return None
+            return self.measured_error_m
         return float(np.linalg.norm(self.T_base_placed[:2] - self.T_base_sim[:2]))
 
 
@@ -54,6 +72,18 @@ class CalibrationResult:
                     if p.T_base_placed is None
                     else np.round(p.T_base_placed, 6).tolist(),
                     "error_m": p.error_m,
+                    **(
+                        {}
+                        if p.guide_rounds is None
+                        else {
+                            "T_base_measured": None
+                            if p.T_base_measured is None
+                            else np.round(p.T_base_measured, 6).tolist(),
+                            "measured_error_m": p.measured_error_m,
+                            "guide_rounds": p.guide_rounds,
+                            "guided_within": p.guided_within,
+                        }
+                    ),
                 }
                 for p in self.placements
             },
@@ -112,7 +142,20 @@ def calibrate_scene(
             f"{name}: placed"
             + ("" if err is None else f" (true placement error {err * 100:.1f} cm)")
         )
-        placements.append(placement)
         say(f"{name}: retracting")
         move_tcp_through(driver, executor, above[None], False, f"calibration retract from {name}")
+        world = backend.world
+        if isinstance(world, CameraWorld) and config.calibrate.max_guide_rounds > 0:
+            guided = guide_placement(world, name, T_sim, config, say)
+            true = world.truth_poses()
+            placement = dataclasses.replace(
+                placement,
+                T_base_placed=None if true is None else true[name].copy(),
+                T_base_measured=guided.T_base_measured,
+                guide_rounds=guided.rounds,
+                guided_within=guided.within,
+            )
+            if true is not None:
+                say(f"{name}: true placement error {placement.error_m * 100:.1f} cm")  # type: ignore[operator]
+        placements.append(placement)
     return CalibrationResult(tuple(placements))

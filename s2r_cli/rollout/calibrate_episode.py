@@ -17,6 +17,7 @@ from s2r_cli.errors import RequestError, choices
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.rollout.calibrate import CalibrationResult, ObjectPlacement
+from s2r_cli.rollout.camera_world import object_source, with_objects
 from s2r_cli.rollout.runner import EpisodeRunner
 
 __all__ = ["CalibrateRequest", "CalibrateResult", "ObjectPlacement", "calibrate_episode"]
@@ -25,19 +26,33 @@ __all__ = ["CalibrateRequest", "CalibrateResult", "ObjectPlacement", "calibrate_
 @dataclass(frozen=True)
 class CalibrateRequest:
     """What ``s2r calibrate`` is asked (one field per CLI option, named as it): the scene of
-    ``episode`` of the expert set ``experts``, on ``backend``."""
+    ``episode`` of the expert set ``experts``, on ``backend``; ``objects``: where the object
+    poses come from (``camera``: every placement guided by the camera; see
+    :func:`~s2r_cli.rollout.camera_world.object_source`)."""
 
-    experts: Path
-    episode: int
+    experts: Path | None
+    episode: int | None
     backend: str = "lab"
     config: Config = field(default_factory=Config)
     robot_ip: str | None = None
     camera: str | None = None
+    objects: str | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
             raise RequestError(f"{{backend}} {self.backend!r}: expected {choices(BACKENDS)}")
+        if self.experts is None or self.episode is None:
+            raise RequestError(
+                "{experts} DIR and {episode} ID: the scene to set (or {table_plane} to "
+                "calibrate the camera)"
+            )
         object.__setattr__(self, "experts", Path(self.experts))
+        object_source(self.backend, self.objects, self.config)
+
+    @property
+    def source(self) -> str | None:
+        """Where the object poses come from (:func:`object_source`)."""
+        return object_source(self.backend, self.objects, self.config)
 
 
 @dataclass(frozen=True)
@@ -45,7 +60,7 @@ class CalibrateResult:
     """The episode's ``instruction`` and every object's placement (simulated and, where
     measured, true pose)."""
 
-    episode: int
+    episode: int | None
     instruction: str
     backend: str
     placements: tuple[ObjectPlacement, ...]
@@ -60,6 +75,7 @@ def calibrate_episode(
 ) -> CalibrateResult:
     """Set the scene of ``request.episode`` with the pointer guide; every step of the guide is
     a :class:`Progress` message (stage ``"calibrate"``)."""
+    assert request.experts is not None and request.episode is not None  # the request checks
     experts = load_expert_set(request.experts)
     if request.episode not in experts.episode_ids:
         ids = experts.episode_ids
@@ -80,6 +96,7 @@ def calibrate_episode(
     backend = open_backend(
         request.backend, request.config, BackendOptions(request.robot_ip, request.camera)
     )
+    backend = with_objects(backend, request.source, request.config)
     try:
 
         def say(message: str) -> None:

@@ -24,6 +24,7 @@ from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.recording.writer import EpisodeRecorder
+from s2r_cli.rollout.camera_world import object_source, with_objects
 from s2r_cli.rollout.episode import (
     EpisodeSpec,
     Label,
@@ -52,7 +53,8 @@ class ReplayRequest:
     objects with the pointer guide (else by the world directly); ``dry_run``: plan and check
     every episode, move nothing; ``resume`` / ``overwrite``: the ``--out`` policy
     (:func:`~s2r_cli.rollout.episode.claim_session`); ``robot_ip`` / ``camera``: the fr3
-    backend's real side."""
+    backend's real side; ``objects``: where the object poses come from
+    (:func:`~s2r_cli.rollout.camera_world.object_source`; ``camera``: guided placement)."""
 
     experts: Path
     out: Path
@@ -65,6 +67,7 @@ class ReplayRequest:
     overwrite: bool = False
     robot_ip: str | None = None
     camera: str | None = None
+    objects: str | None = None
 
     def __post_init__(self) -> None:
         if self.backend not in BACKENDS:
@@ -73,6 +76,12 @@ class ReplayRequest:
             raise RequestError("{resume} and {overwrite} exclude each other")
         object.__setattr__(self, "experts", Path(self.experts))
         object.__setattr__(self, "out", Path(self.out))
+        object_source(self.backend, self.objects, self.config)
+
+    @property
+    def source(self) -> str | None:
+        """Where the object poses come from (:func:`object_source`)."""
+        return object_source(self.backend, self.objects, self.config)
 
 
 @dataclass(frozen=True)
@@ -184,6 +193,7 @@ def replay_session(request: ReplayRequest, progress: ProgressFn = no_progress) -
         backend = open_backend(
             backend_name, config, BackendOptions(request.robot_ip, request.camera)
         )
+        backend = with_objects(backend, request.source, config)
         try:
             runner = EpisodeRunner(backend, config, lambda m: report(message=m))
             for i in todo:

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from s2r_cli.backends.base import RobotState
+from s2r_cli.backends.base import RobotState, World
 from s2r_cli.backends.factory import Backend
 from s2r_cli.backends.realtime import RealtimeFigures, RealtimeViolation
 from s2r_cli.config import Config
@@ -192,6 +192,15 @@ class EpisodeRunner:
 # --- the bag ----------------------------------------------------------------------------------
 
 
+def recorded_poses(world: World) -> dict[str, F64] | None:
+    """The object poses ``/s2r/objects`` records now: the world's, or for a world measured by
+    the camera (``--objects camera``) its ``recorded_poses()`` (the ground truth where the world
+    knows it, else the last measurement: no frame rendered inside a motion)."""
+    recorded = getattr(world, "recorded_poses", None)
+    poses: dict[str, F64] | None = recorded() if callable(recorded) else world.object_poses()
+    return poses
+
+
 def episode_metadata(
     *,
     episode_id: int,
@@ -257,7 +266,7 @@ class EpisodeTape:
             self.recorder.record_chunk(t, chunk)
         self.recorder.record_target(t, action.T_base_target, 1.0 if action.gripper_closed else 0.0)
         self.frame(t)
-        poses = self.backend.world.object_poses()
+        poses = recorded_poses(self.backend.world)
         if poses is not None:
             self.recorder.record_objects(t, poses)
 
@@ -283,7 +292,10 @@ class EpisodeTape:
         self.recorder.on_state(driver.state() if state is None else state)
         t = driver.now_s()
         self.frame(t, image)
-        poses = self.backend.world.object_poses() if object_poses is None else object_poses
+        world = self.backend.world
+        # a world measured by the camera records its own rule's poses (recorded_poses)
+        measured = hasattr(world, "recorded_poses")
+        poses = recorded_poses(world) if object_poses is None or measured else object_poses
         if poses is not None:
             self.recorder.record_objects(t, poses)
         return t

@@ -199,6 +199,30 @@ class HumanOperator:
             self.console.print(f"Place the {name} cube under the gripper, then answer y.")
         return None
 
+    def centre_object(self, name: str, T_base_object: F64) -> F64 | None:
+        """Camera calibration: the cube centred between the lowered fingertips, by eye."""
+        p = np.asarray(T_base_object, dtype=np.float64)
+        self.console.print(
+            f"[bold]Centre the {name} cube[/] between the fingertips (target x={p[0]:.3f} m, "
+            f"y={p[1]:.3f} m), flat on the table, its faces square to the fingers: the gaps on "
+            "either side equal."
+        )
+        while not self._confirm(f"Is the {name} cube centred?"):
+            self.console.print(f"Centre the {name} cube between the fingertips, then answer y.")
+        return None
+
+    def accept_placement(self, name: str, guidance: str) -> bool:
+        """Guided placement: ``guidance`` says how far off the camera measures ``name`` and which
+        way to move it; the operator may take the placement as it is instead."""
+        self.console.print(f"[bold]{guidance}[/]")
+        return self._confirm(f"Take the {name} cube as it is (n: you move it as told)?")
+
+    def move_object(self, name: str, correction_xy_m: F64, message: str) -> F64 | None:
+        """The operator moves ``name`` as ``message`` says; nobody measures where it went."""
+        while not self._confirm(f"Have you moved the {name} cube as told?"):
+            self.console.print(message)
+        return None
+
     def label_success(self, task: str, initial_poses: dict[str, F64]) -> tuple[bool, str]:
         t = task_by_name(task)
         ok = self._confirm(

@@ -13,6 +13,7 @@ from s2r_cli.cli.common import (
     CameraOpt,
     ConfigOpt,
     DeviceOpt,
+    ObjectsOpt,
     RobotIpOpt,
     SessionOverwriteOpt,
     SessionResumeOpt,
@@ -70,6 +71,7 @@ def evaluate(
     overwrite: SessionOverwriteOpt = False,
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
+    objects: ObjectsOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -115,6 +117,7 @@ def evaluate(
         overwrite=overwrite,
         robot_ip=robot_ip,
         camera=camera,
+        objects=objects,
     )
     with progress_bars() as bars:
         result = evaluate_policy(request, bars)

@@ -11,6 +11,7 @@ from rich.console import JustifyMethod
 from s2r_cli.cli.common import (
     CameraOpt,
     ConfigOpt,
+    ObjectsOpt,
     RobotIpOpt,
     SessionOverwriteOpt,
     SessionResumeOpt,
@@ -47,6 +48,7 @@ def replay(
     overwrite: SessionOverwriteOpt = False,
     robot_ip: RobotIpOpt = None,
     camera: CameraOpt = None,
+    objects: ObjectsOpt = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -80,6 +82,7 @@ def replay(
         overwrite=overwrite,
         robot_ip=robot_ip,
         camera=camera,
+        objects=objects,
     )
     with progress_bars() as bars:
         result = replay_session(request, bars)

@@ -4,7 +4,7 @@ table-plane model of the camera (``s2r_cli.perception``; docs/ARCHITECTURE.md, "
 from __future__ import annotations
 
 import math
-from typing import Self
+from typing import Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -39,6 +39,22 @@ class PerceptionConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, validate_default=True)
 
+    @model_validator(mode="after")
+    def _check(self) -> Self:
+        bad = [
+            f"perception.{key}={value!r}: expected (low, high) with low < high"
+            for key in ("search_x_m", "search_y_m")
+            if not (value := getattr(self, key))[0] < value[1]
+        ]
+        checks.raise_problems(bad)
+        return self
+
+    feature: Literal["blob", "top_face"] = Field(
+        "blob",
+        description="what marks a cube's (x, y): blob, the centroid of all its visible pixels, "
+        "which is its centre's image (table plane at the cube-centre height); top_face, the "
+        "centroid of its brighter top face (table plane at the cube-top height)",
+    )
     hue_tolerance_deg: float = Field(
         20.0, gt=0, le=90, description="a pixel's hue within this of the cube colour's hue"
     )
@@ -55,6 +71,10 @@ class PerceptionConfig(BaseModel):
         description="detected top-face area / an unoccluded top face's at that place: below it "
         "the cube is reported missing, not guessed",
     )
+    search_x_m: tuple[float, float] = Field(
+        (-0.2, 1.0), description="cubes are looked for where they can be: the table (base x)"
+    )
+    search_y_m: tuple[float, float] = Field((-0.7, 0.7), description="and base y")
     table_plane: TablePlaneConfig | None = Field(
         None,
         description="the calibrated camera (s2r calibrate --camera); None: on sim and lab the "

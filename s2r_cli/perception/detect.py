@@ -1,17 +1,23 @@
 """Cube poses from one RGB frame: :func:`perceive`.
 
 For each configured cube: its colour's pixels (:mod:`~s2r_cli.perception.colour`), the largest
-connected blob of them, and in it the **top face** (the brighter of the blob's two brightness
-classes, Otsu's split: the light falls on the top, the sides are in shade). The top face lies on
-the plane ``z = cube size``, so its sub-pixel centroid (image moments) maps through a table
-plane at that height (:func:`~s2r_cli.perception.plane.configured_table_plane`) to the cube's
-``(x, y)`` without the perspective bias of the whole blob (which holds the front faces too), and
-its outline, mapped to the table, is a square whose orientation is the cube's yaw. The choice
-and the measured errors are in docs/ARCHITECTURE.md, "Perception".
+connected blob of them whose centre lies over the table (``perception.search_*``), and in it
+the **top face**, the brighter of the blob's two brightness classes (Otsu's split: the light
+falls on the top, the sides are in shade).
 
-Yaw: about the base z axis, in ``(-pi/4, pi/4]``: a cube looks the same every quarter turn.
-Visibility: the top face's pixel area over the area an unoccluded top face has at that place
-and yaw; below ``PerceptionConfig.min_visible_fraction`` the cube is missing, with the reason.
+- ``(x, y)`` (``perception.feature``): ``blob`` (the default) maps the sub-pixel centroid
+  (image moments) of the whole blob through a table plane at the cube-centre height: a cube is
+  centrally symmetric, so its silhouette is, about the image of its centre (exactly so in an
+  orthographic view, to a small fraction of a pixel at this camera's distance). ``top_face``
+  maps the top face's centroid through a plane at the cube-top height instead. Measured on
+  both renderers, ``blob`` is the more accurate (docs/ARCHITECTURE.md, "Perception").
+- Yaw: the top face's outline mapped to the table is a square; the smallest rectangle around
+  it gives the yaw. Any horizontal plane's homography serves: two parallel planes map onto each
+  other through the eye by a homothety, which keeps angles. Yaw is about the base z axis, in
+  ``(-pi/4, pi/4]``: a cube looks the same every quarter turn.
+- Visibility: the blob's pixel area over the silhouette an unoccluded cube has at that place
+  and yaw (:mod:`~s2r_cli.perception.pinhole`). Below ``perception.min_visible_fraction`` the
+  cube is missing, with the reason, never a guess.
 """
 
 from __future__ import annotations
@@ -23,9 +29,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from s2r_cli.config import CubeConfig, PerceptionConfig, SceneConfig
+from s2r_cli.config import Config, CubeConfig, PerceptionConfig, SceneConfig
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.perception.colour import U8, check_frame, colour_mask, hue_of, to_hsv
+from s2r_cli.perception.pinhole import cube_silhouette_px, pinhole_of
 from s2r_cli.perception.plane import TablePlane
 
 #: fewest pixels of a cube's colour that count as a sighting
@@ -64,28 +71,34 @@ def wrap_quarter_turn(yaw_rad: float | F64) -> F64:
     return np.asarray(-((-np.asarray(yaw_rad) + q / 2) % q) + q / 2, dtype=np.float64)
 
 
-def top_face_area_px(
-    plane: TablePlane, xy_m: tuple[float, float], yaw_rad: float, size_m: float
-) -> float:
-    """Pixel area of an unoccluded top face (a square of side ``size_m``) at ``xy_m``, ``yaw_rad``."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    h = size_m / 2
-    local = np.array([[h, h], [-h, h], [-h, -h], [h, -h]])
-    corners = local @ np.array([[c, s], [-s, c]]) + np.asarray(xy_m)
-    uv = plane.to_pixel(corners)
-    x, y = uv[:, 0], uv[:, 1]
-    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+def _blob_on_table(
+    mask: U8, plane: TablePlane, cfg: PerceptionConfig
+) -> tuple[U8, int, tuple[int, int, int, int]] | None:
+    """The largest 8-connected blob of ``mask`` whose centroid maps onto the search region:
+    its mask (cropped to its box), area (px), box ``(x, y, w, h)``."""
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    if n <= 1:
+        return None
+    xy = plane.to_table(np.asarray(cents[1:], dtype=np.float64) + 0.5)
+    (x0, x1), (y0, y1) = cfg.search_x_m, cfg.search_y_m
+    inside = (xy[:, 0] >= x0) & (xy[:, 0] <= x1) & (xy[:, 1] >= y0) & (xy[:, 1] <= y1)
+    if not inside.any():
+        return None
+    areas = np.where(inside, stats[1:, cv2.CC_STAT_AREA], -1)
+    k = 1 + int(np.argmax(areas))
+    x, y, w, h, area = (int(v) for v in stats[k])
+    crop = (labels[y : y + h, x : x + w] == k).astype(np.uint8) * 255
+    return crop, area, (x, y, w, h)
 
 
-def _largest(mask: U8) -> tuple[U8, int, tuple[int, int, int, int]] | None:
-    """The largest 8-connected blob of ``mask``: its mask (cropped to its box), area, box."""
+def _largest(mask: U8) -> tuple[U8, tuple[int, int, int, int]] | None:
+    """The largest 8-connected part of ``mask``: its mask (cropped to its box), its box."""
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if n <= 1:
         return None
     k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    x, y, w, h, area = (int(v) for v in stats[k])
-    crop = (labels[y : y + h, x : x + w] == k).astype(np.uint8) * 255
-    return crop, area, (x, y, w, h)
+    x, y, w, h, _ = (int(v) for v in stats[k])
+    return (labels[y : y + h, x : x + w] == k).astype(np.uint8) * 255, (x, y, w, h)
 
 
 def _top_face(blob: U8, value: U8) -> U8:
@@ -99,7 +112,7 @@ def _top_face(blob: U8, value: U8) -> U8:
     part = _largest(top)
     if part is None:
         return blob
-    crop, _, (x, y, w, h) = part
+    crop, (x, y, w, h) = part
     out = np.zeros_like(blob)
     out[y : y + h, x : x + w] = crop
     return out
@@ -115,22 +128,27 @@ def _yaw_of(plane: TablePlane, face: U8, x0: int, y0: int) -> float:
     return float(wrap_quarter_turn(math.radians(angle_deg)))
 
 
+def _centroid_px(mask: U8, x0: int, y0: int) -> tuple[float, float]:
+    m = cv2.moments(mask, binaryImage=True)
+    return (x0 + m["m10"] / m["m00"] + 0.5, y0 + m["m01"] / m["m00"] + 0.5)
+
+
 def _sight(
     name: str, hsv: U8, hue: int, plane: TablePlane, size_m: float, cfg: PerceptionConfig
 ) -> CubeSighting:
     mask = colour_mask(hsv, hue, cfg.hue_tolerance_deg, cfg.min_saturation, cfg.min_value)
-    part = _largest(mask)
+    part = _blob_on_table(mask, plane, cfg)
     if part is None or part[1] < MIN_BLOB_PX:
         n = 0 if part is None else part[1]
         return CubeSighting(name, None, None, 0.0, None, f"not found ({n} px of its colour)")
-    blob, _, (x0, y0, w, h) = part
+    blob, area_px, (x0, y0, w, h) = part
     face = _top_face(blob, hsv[y0 : y0 + h, x0 : x0 + w, 2])
-    m = cv2.moments(face, binaryImage=True)
-    area_px = float(m["m00"])
-    uv = (x0 + m["m10"] / area_px + 0.5, y0 + m["m01"] / area_px + 0.5)
+    uv = _centroid_px(blob if cfg.feature == "blob" else face, x0, y0)
     xy = plane.to_table(np.array(uv))[0]
     yaw = _yaw_of(plane, face, x0, y0)
-    expected_px = top_face_area_px(plane, (float(xy[0]), float(xy[1])), yaw, size_m)
+    z_centre_m = plane.z_m if cfg.feature == "blob" else plane.z_m - size_m / 2
+    xy_t = (float(xy[0]), float(xy[1]))
+    expected_px = cube_silhouette_px(pinhole_of(plane), xy_t, z_centre_m, yaw, size_m)
     fraction = min(area_px / expected_px, 1.0) if expected_px > 0 else 0.0
     if fraction < cfg.min_visible_fraction:
         return CubeSighting(
@@ -139,12 +157,10 @@ def _sight(
             None,
             fraction,
             None,
-            f"{fraction:.0%} of its top face visible ({area_px:.0f} of {expected_px:.0f} px), "
+            f"{fraction:.0%} visible ({area_px:.0f} of {expected_px:.0f} px), "
             f"below perception.min_visible_fraction={cfg.min_visible_fraction:g}",
         )
-    return CubeSighting(
-        name, (float(xy[0]), float(xy[1])), yaw, fraction, (float(uv[0]), float(uv[1]))
-    )
+    return CubeSighting(name, xy_t, yaw, fraction, (float(uv[0]), float(uv[1])))
 
 
 def perceive(
@@ -156,8 +172,16 @@ def perceive(
     cube_size_m: float = SceneConfig().cube_size_m,
 ) -> dict[str, CubeSighting]:
     """Every cube of ``cubes`` in the RGB frame ``rgb`` (``(H, W, 3)`` uint8, the plane's size),
-    by name. ``plane`` should map to the cube-top height ``cube_size_m``
-    (:func:`~s2r_cli.perception.plane.configured_table_plane`, or a calibration at that height)."""
+    by name. ``plane`` maps to the height of ``config.feature`` (:func:`feature_height_m`:
+    the cube centre for ``blob``), as :func:`~s2r_cli.perception.plane.configured_table_plane`
+    and a calibration at that height do."""
     frame = check_frame(rgb, plane.width, plane.height)
     hsv = to_hsv(frame)
     return {c.name: _sight(c.name, hsv, hue_of(c.rgba), plane, cube_size_m, config) for c in cubes}
+
+
+def perceive_scene(rgb: U8, plane: TablePlane, config: Config) -> dict[str, CubeSighting]:
+    """:func:`perceive` of ``config``'s cubes (``scene.cubes``, ``scene.cube_size_m``)."""
+    return perceive(
+        rgb, plane, config.scene.cubes, config.perception, cube_size_m=config.scene.cube_size_m
+    )

@@ -209,13 +209,21 @@ class TablePlane:
         )
 
 
+def feature_height_m(config: Config) -> float:
+    """The height of the point a sighting's ``uv_px`` shows (``perception.feature``): the cube
+    centre (``blob``) or its top face (``top_face``) of a cube resting on the table. A table
+    plane for :func:`~s2r_cli.perception.detect.perceive` maps pixels at that height."""
+    size = config.scene.cube_size_m
+    return size / 2 if config.perception.feature == "blob" else size
+
+
 def configured_table_plane(config: Config, backend: str | None = None) -> TablePlane:
-    """The exact model of ``config.camera`` on the cube-top plane ``z = scene.cube_size_m``
-    (the height perception maps the top face at): the model of ``sim`` and ``lab``.
+    """The exact model of ``config.camera`` at :func:`feature_height_m` (the cube-centre height
+    by default): the model of ``sim`` and ``lab``.
     ``backend``: whose renderer draws the frames (its :data:`RENDERER_PIXEL_OFFSET_PX`);
     None: the ideal pinhole."""
     offset = RENDERER_PIXEL_OFFSET_PX.get(backend or "", (0.0, 0.0))
-    return TablePlane.from_camera(config.camera, config.scene.cube_size_m, pixel_offset_px=offset)
+    return TablePlane.from_camera(config.camera, feature_height_m(config), pixel_offset_px=offset)
 
 
 def table_plane_of(config: Config) -> TablePlane | None:

@@ -48,7 +48,7 @@ def test_a_set_through_ray_is_byte_identical_to_the_local_one(ray_head, local_se
     out = tmp_path / "ray"
     result = run("--out", str(out), "--ray", ray_head.address)
     assert result.exit_code == 0, result.output
-    assert "12/12" in result.output and "12 kept" in result.output  # the progress bar
+    assert "12/12" in result.output and "12 ok" in result.output  # the progress bar
     assert "push_right_blue" in result.output and "sim success rate" in result.output
     assert contents(out) == contents(local_set)
 

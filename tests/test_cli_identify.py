@@ -95,7 +95,9 @@ def test_identify_writes_its_files_and_resumes(expert_set_two, lab_session, tmp_
     assert cfg.lab.physics == Config().lab.physics
     assert "# s2r identify" in (out / "report.md").read_text()
 
-    assert "pass --resume to continue its study" in error_line(run(*args, *FAST))
+    assert "folder is not empty; pass --resume to continue it or --overwrite to replace it" in (
+        error_line(run(*args, *FAST))
+    )
     again = run(*args, *FAST, "--resume")
     assert again.exit_code == 0, again.output
     assert json.loads((out / "identify.json").read_text())["parameters"] == doc["parameters"]
@@ -117,7 +119,9 @@ def test_identify_refuses_a_session_without_object_poses(expert_set_two, lab_ses
             str(tmp_path / "f"),
         )
     )
-    assert "has no object poses (/s2r/objects)" in line
+    assert "no episode can be used: episode 0: " in line
+    assert "no object poses (/s2r/objects)" in line
+    assert "identification compares simulated with measured cube motion" in line
     assert not (tmp_path / "f").exists()
 
 

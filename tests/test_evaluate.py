@@ -266,7 +266,7 @@ def test_scripted_policy_succeeds_on_sim_recorded_like_a_replay(
     assert "backend" not in report and "experts" not in report
 
     # a rerun needs --resume; then nothing is left to do, the backend is not even opened
-    refused = r"holds a session \(evaluate, 1 episode\(s\)\); pass --resume"
+    refused = r"out .*eval_scripted: folder is not empty; pass resume to continue it"
     with pytest.raises(InputError, match=refused):
         evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 3)
     again = evaluate("scripted", "sim", cfg, "push_left_red", 1, out, 3, resume=True)
@@ -282,7 +282,9 @@ def test_evaluation_session_feeds_export_lerobot(scripted_run: Any, tmp_path: Pa
     pytest.importorskip("lerobot")
     export = pytest.importorskip("s2r_cli.export.exporter")
     out, summary, _ = scripted_run
-    result = export.export_lerobot(out, tmp_path / "dataset", "local/eval_scripted")
+    result = export.export_lerobot(
+        export.ExportRequest(out, tmp_path / "dataset", "local/eval_scripted")
+    )
     (r,) = summary.results
     assert result.episodes == 1 and result.frames == r.chunks * 8  # one frame per action
 

@@ -9,3 +9,5 @@ centring_clearance_m: 0.01
 park_back_m: 0.15
 # ... and up to this height (TCP z)
 park_z_m: 0.3
+# a point farther than this from the robust fit is an outlier (a misdetection, a cube knocked off)
+ransac_threshold_m: 0.01

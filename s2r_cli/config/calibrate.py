@@ -46,3 +46,9 @@ class CalibrateConfig(BaseModel):
     park_z_m: float = Field(
         0.30, gt=0, description="camera calibration: ... and up to this height (TCP z)"
     )
+    ransac_threshold_m: float = Field(
+        0.01,
+        gt=0,
+        description="camera calibration: a point farther than this from the robust fit is an "
+        "outlier (a misdetection, a cube knocked off); the placements' own noise stays in",
+    )

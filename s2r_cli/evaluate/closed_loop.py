@@ -197,7 +197,15 @@ class ClosedLoop:
                 executed += 1
                 closed = plan.actions[-1].gripper_closed
                 if self.stop_on_success and knows_poses:
-                    success, reason = world.label_success(spec.task.name, dict(initial))
+                    # measured by the camera: the world's label (fr3: the operator) is asked
+                    # only once the camera's verdict is success
+                    judge = getattr(world, "camera_success", None)
+                    seen = judge(spec.task.name, dict(initial)) if judge is not None else None
+                    success, reason = (
+                        world.label_success(spec.task.name, dict(initial))
+                        if judge is None or (seen is not None and seen[0])
+                        else (False, "")
+                    )
                     if success:
                         tape.snapshot()
                         return outcome("success", reason, "success")

@@ -168,7 +168,7 @@ def calibrate_camera(
     finally:
         backend.close()
     plane, points = _fit(config, targets, looks)
-    cmp = None if request.backend == "fr3" else _vs_configured(config, plane)
+    cmp = None if request.backend == "fr3" else _vs_configured(config, plane, request.backend)
     _write(request, plane, points)
     progress(Progress("calibrate", total, total, "fitted"))
     return CameraCalibrationResult(
@@ -197,7 +197,7 @@ def _point_and_look(runner: EpisodeRunner, targets: F64, say: SayFn) -> list[_Lo
     quat = runner.kin.fk(np.asarray(config.robot.ready_q_rad, dtype=np.float64))[3:]
     above_z = config.expert.retract_z_m
     centre_z = size + config.calibrate.centring_clearance_m
-    configured = configured_table_plane(config)
+    configured = configured_table_plane(config, backend.name)
     runner.lift_clear()
     driver.set_gripper(False)
     _clear_table(world, cube.name, config, say)
@@ -248,15 +248,17 @@ def _fit(
             f"camera calibration: the camera saw the cube at {len(seen)} of {len(looks)} "
             f"pointer positions, expected at least {MIN_POINTS}"
         )
-    z, w, h = config.scene.cube_size_m, config.camera.width, config.camera.height
+    # the plane perception maps its feature on (perception.feature_height_m)
+    z, w, h = configured_table_plane(config).z_m, config.camera.width, config.camera.height
     uv = np.array([looks[i].uv_px for i in seen], dtype=np.float64)
     xy = targets[seen]
-    plane, residuals, inliers = TablePlane.fit(uv, xy, z, w, h)
+    threshold = config.calibrate.ransac_threshold_m
+    plane, residuals, inliers = TablePlane.fit(uv, xy, z, w, h, ransac_threshold_m=threshold)
     held_out = np.empty(len(seen))
     loo_xy = np.empty((len(seen), 2))
     for k in range(len(seen)):
         rest = np.arange(len(seen)) != k
-        loo, _, _ = TablePlane.fit(uv[rest], xy[rest], z, w, h)
+        loo, _, _ = TablePlane.fit(uv[rest], xy[rest], z, w, h, ransac_threshold_m=threshold)
         loo_xy[k] = loo.to_table(uv[k : k + 1])[0]
         held_out[k] = float(np.linalg.norm(loo_xy[k] - xy[k]))
     fitted_xy = plane.to_table(uv)
@@ -286,11 +288,11 @@ def _fit(
 
 
 def _vs_configured(
-    config: Config, plane: TablePlane
+    config: Config, plane: TablePlane, backend: str
 ) -> tuple[tuple[float, float], tuple[float, float]]:
     """``(median, max)`` of ``|fitted(uv) - configured(uv)|`` over the tasks' region, and over
     the region widened by the push distance, for the pixels of a 5 mm grid."""
-    configured = configured_table_plane(config)
+    configured = configured_table_plane(config, backend)  # with its renderer's pixel offset
     out = []
     for margin in (0.0, config.tasks.push_distance_m):
         (x0, x1), (y0, y1) = config.tasks.region_x_m, config.tasks.region_y_m

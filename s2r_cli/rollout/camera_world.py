@@ -86,7 +86,7 @@ def measuring_plane(config: Config, backend: str) -> TablePlane:
         return plane
     if backend == "fr3":
         raise RequestError(f"{{objects}} camera: {NO_CALIBRATION}")
-    return configured_table_plane(config)
+    return configured_table_plane(config, backend)
 
 
 class CameraWorld:
@@ -178,14 +178,23 @@ class CameraWorld:
         if callable(reseed):
             reseed(seed)
 
-    def label_success(self, task: str, initial_poses: dict[str, F64]) -> tuple[bool, str]:
+    def camera_success(self, task: str, initial_poses: dict[str, F64]) -> tuple[bool, str] | None:
+        """The task rule of :mod:`s2r_cli.tasks` on the measured poses now (``None``: a cube
+        never seen); asks nobody (the closed loop's stop-on-success)."""
         final = self.object_poses()
-        camera: tuple[bool, str] | None = None
-        if final is not None and all(n in initial_poses for n in final):
-            verdict = judge_success(
-                task_by_name(task), initial_poses, final, self.config.tasks, self.config.scene
-            )
-            camera = (verdict.success, verdict.reason)
+        if final is None or not all(n in initial_poses for n in final):
+            return None
+        verdict = judge_success(
+            task_by_name(task), initial_poses, final, self.config.tasks, self.config.scene
+        )
+        return verdict.success, verdict.reason
+
+    def label_success(self, task: str, initial_poses: dict[str, F64]) -> tuple[bool, str]:
+        camera = self.camera_success(task, initial_poses)
+        console = getattr(self.inner, "console", None)  # a person confirms (fr3): show it first
+        if camera is not None and console is not None:
+            word = "success" if camera[0] else "failure"
+            console.print(f"The camera judges: {word} ({camera[1]})", highlight=False)
         inner_initial = self._initial_truth if self._initial_truth is not None else initial_poses
         success, reason = self.inner.label_success(task, dict(inner_initial))
         if camera is None:

@@ -121,17 +121,24 @@ def _mm(value: float | None) -> str:
 
 
 def _print_camera(result: CameraCalibrationResult) -> None:
-    table = Table(title=f"camera calibration on {result.backend}", title_justify="left")
-    cols: tuple[str, ...] = ("point", "pointer x, y", "pixel u, v", "residual", "held out")
     lab = any(p.placed_xy_m is not None for p in result.points)
-    cols += ("vs true", "held out vs true") if lab else ()
+    table = Table(
+        title=f"camera calibration on {result.backend}",
+        title_justify="left",
+        caption="errors in mm on the table plane: the fit's residual and the model fitted "
+        "without the point (held out), against the pointer"
+        + (" and against the true placement" if lab else ""),
+        caption_justify="left",
+    )
+    cols: tuple[str, ...] = ("#", "pointer x, y (m)", "pixel u, v", "fit", "held out")
+    cols += ("fit vs true", "held out vs true") if lab else ()
     for col in cols:
-        table.add_column(col + (" (mm)" if col in cols[3:] else ""), justify="right")
+        table.add_column(col, justify="right")
     for p in result.points:
         uv = "not seen" if p.uv_px is None else f"{p.uv_px[0]:.1f}, {p.uv_px[1]:.1f}"
         row = [
-            str(p.index + 1) + ("" if p.inlier or p.uv_px is None else " (outlier)"),
-            f"{p.pointer_xy_m[0]:.3f}, {p.pointer_xy_m[1]:.3f} m",
+            str(p.index + 1) + ("" if p.inlier or p.uv_px is None else " outlier"),
+            f"{p.pointer_xy_m[0]:.3f}, {p.pointer_xy_m[1]:.3f}",
             uv,
             _mm(p.residual_m),
             _mm(p.held_out_m),

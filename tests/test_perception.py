@@ -25,6 +25,7 @@ from s2r_cli.perception import (
     table_plane_of,
     wrap_quarter_turn,
 )
+from s2r_cli.perception.pinhole import pinhole_of
 from s2r_cli.tasks import ALL_TASKS, sample_scene
 
 CFG = Config()
@@ -108,6 +109,19 @@ def test_from_camera_matches_mujoco_camera() -> None:
     v = CFG.camera.height / 2 - f_px * local[:, 1] / -local[:, 2]
     plane = TablePlane.from_camera(CFG.camera, SIZE)
     assert np.abs(plane.to_pixel(xy) - np.c_[u, v]).max() < 1e-6
+
+
+def test_pinhole_behind_a_plane_is_the_configured_camera(sim: SimBackend) -> None:
+    """Focal length, eye and projection of points off the plane, from the homography alone."""
+    f_px = CFG.camera.height / 2 / math.tan(math.radians(CFG.camera.fov_deg) / 2)
+    for z in (0.0, SIZE / 2):
+        cam = pinhole_of(TablePlane.from_camera(CFG.camera, z))
+        assert cam.f_px == pytest.approx(f_px, rel=1e-9)
+        assert np.allclose(cam.eye_m, CFG.camera.eye_m, atol=1e-9)
+        pts = np.random.default_rng(0).uniform((0.3, -0.3, 0.0), (0.7, 0.3, 0.2), (20, 3))
+        assert np.abs(cam.project(pts) - sim.camera.project(pts)).max() < 1e-3
+    with pytest.raises(PerceptionError, match="no pinhole camera with square pixels"):
+        pinhole_of(TablePlane(np.diag([1.0, 3.0, 1.0]), SIZE, 256, 256))
 
 
 @pytest.mark.parametrize("seed", range(5))

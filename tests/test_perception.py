@@ -224,6 +224,28 @@ def test_a_cube_outside_the_frame_or_mostly_cut_off_is_missing(
         assert perceive(frame, plane, CFG.scene.cubes, low)["blue"].xy_m is not None
 
 
+def test_a_cube_behind_the_hand_is_missing(sim: SimBackend, lab: LabStill) -> None:
+    """The hand lowered 11 cm in front of the red cube (on the camera's side) hides it."""
+    from s2r_cli.geometry.kinematics import READY_Q_RAD, FR3Kinematics
+
+    kin = FR3Kinematics()
+    goal = kin.fk(READY_Q_RAD)
+    goal[:3] = (0.56, 0.0, 0.03)
+    q = kin.ik(goal, np.array(READY_Q_RAD))
+    poses = {
+        "red": np.array([0.45, 0.0, SIZE / 2, 0, 0, 0, 1.0]),
+        "blue": np.array([0.5, 0.2, SIZE / 2, 0, 0, 0, 1.0]),
+    }
+    sim.reset(q, poses)
+    frames = {"sim": sim.camera.frame(), "lab": lab.frame(q, 0.08, poses)}
+    for backend, frame in frames.items():
+        out = perceive(frame, configured_table_plane(CFG, backend), CFG.scene.cubes, CFG.perception)
+        red = out["red"]
+        assert red.xy_m is None and red.reason is not None, (backend, red)
+        assert red.visible_fraction < CFG.perception.min_visible_fraction
+        assert out["blue"].xy_m is not None, (backend, out["blue"])
+
+
 def test_bad_frames_are_one_line_errors() -> None:
     plane = configured_table_plane(CFG)
     cubes, pc = CFG.scene.cubes, CFG.perception

@@ -1,9 +1,10 @@
 """Camera calibration and guided placement on the lab (issue 19): the figures of docs/results.md,
 "Camera calibration and guided placement".
 
-1. ``calibrate``: ``s2r calibrate --table-plane`` on the lab (the engine entry point), once per
-   centring error of the lab operator (``--centring-std``, m per axis): every pointer position's
-   held-out (leave-one-out) error against the true placement.
+1. ``calibrate``: ``s2r calibrate --table-plane`` on the lab (the engine entry point),
+   ``--calibrations`` times (other pointer positions, other operator draws) per centring error
+   of the lab operator (``--centring-std``, m per axis): every pointer position's held-out
+   (leave-one-out) error against the true placement.
 2. ``held_out``: with the first calibration, ``--held-out`` fresh placements at random spots of
    the tasks' region with a random yaw (the lab operator's ordinary error; the arm at its ready
    pose): the camera's position through the fitted model and through the configured camera's
@@ -15,7 +16,7 @@
 Everything runs on the lab's own clock (repeatable). Writes ``OUT/summary.json`` and prints the
 tables of docs/results.md. Example (the run of docs/results.md)::
 
-    python experiments/camera_placement.py --out runs/camera --scenes 12 --held-out 20
+    python experiments/camera_placement.py --out runs/camera --calibrations 3 --scenes 12
 """
 
 from __future__ import annotations
@@ -50,29 +51,36 @@ def _stats(values: list[float]) -> dict[str, float | int]:
     }
 
 
-def calibrate(out: Path, stds: list[float], points: int) -> tuple[dict[str, Any], Path]:
+def calibrate(out: Path, stds: list[float], points: int, seeds: int) -> tuple[dict[str, Any], Path]:
     rows: dict[str, Any] = {}
     first: Path | None = None
     for std in stds:
-        cfg = load_config(None, (LOCKSTEP, f"lab.centring_error_std_m={std}"))
-        overlay = out / f"camera_std{std * 1000:g}mm.yaml"
-        result = calibrate_camera(
-            CameraCalibrationRequest(out=overlay, backend="lab", config=cfg, points=points,
-                                     overwrite=True)
-        )  # fmt: skip
-        held = [p.held_out_true_m for p in result.points if p.held_out_true_m is not None]
-        res = [p.residual_m for p in result.points if p.residual_m is not None]
+        held: list[float] = []
+        res: list[float] = []
+        region: list[float] = []
+        for seed in range(seeds):  # other pointer positions and other operator draws
+            cfg = load_config(
+                None, (LOCKSTEP, f"lab.centring_error_std_m={std}", f"lab.seed={seed}")
+            )
+            overlay = out / f"camera_std{std * 1000:g}mm_seed{seed}.yaml"
+            result = calibrate_camera(
+                CameraCalibrationRequest(out=overlay, backend="lab", config=cfg, points=points,
+                                         seed=seed, overwrite=True)
+            )  # fmt: skip
+            held += [p.held_out_true_m for p in result.points if p.held_out_true_m is not None]
+            res += [p.residual_m for p in result.points if p.residual_m is not None]
+            assert result.vs_configured_region_m is not None
+            region.append(result.vs_configured_region_m[1])
+            first = first or overlay
         rows[f"{std:g}"] = {
             "centring_error_std_m": std,
             "points": points,
+            "calibrations": seeds,
             "held_out_vs_true": _stats(held),
             "residual_vs_pointer": _stats(res),
-            "vs_configured_region_mm": [round(v * 1000, 2) for v in result.vs_configured_region_m or ()],
-            "vs_configured_pushed_mm": [round(v * 1000, 2) for v in result.vs_configured_pushed_m or ()],
-            "overlay": str(overlay),
-        }  # fmt: skip
+            "vs_configured_region_max_mm": [round(v * 1000, 2) for v in region],
+        }
         print(f"calibration, centring std {std * 1000:g} mm: {rows[f'{std:g}']}")
-        first = first or overlay
     assert first is not None
     return rows, first
 
@@ -168,12 +176,13 @@ def main() -> None:
     ap.add_argument("--out", type=Path, required=True)
     ap.add_argument("--points", type=int, default=9)
     ap.add_argument("--centring-std", type=float, nargs="+", default=[0.0015, 0.003, 0.012])
+    ap.add_argument("--calibrations", type=int, default=3, help="per centring error")
     ap.add_argument("--held-out", type=int, default=20)
     ap.add_argument("--scenes", type=int, default=12)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    cal, overlay = calibrate(args.out, args.centring_std, args.points)
+    cal, overlay = calibrate(args.out, args.centring_std, args.points, args.calibrations)
     cfg = load_config(overlay, (LOCKSTEP,))
     summary = {
         "calibration": cal,

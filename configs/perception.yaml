@@ -4,6 +4,7 @@ hue_tolerance_deg: 20.0
 min_saturation: 0.5
 min_value: 0.08
 min_visible_fraction: 0.5
+occlusion_fit_below: 0.97
 search_x_m:
 - -0.2
 - 1.0

@@ -246,6 +246,36 @@ def test_a_cube_behind_the_hand_is_missing(sim: SimBackend, lab: LabStill) -> No
         assert out["blue"].xy_m is not None, (backend, out["blue"])
 
 
+@pytest.mark.parametrize("tcp_m", [(0.5, 0.0, 0.06), (0.5, 0.03, 0.05)])
+def test_a_partly_hidden_cube_is_placed_by_its_silhouette(
+    sim: SimBackend, lab: LabStill, tcp_m: tuple[float, float, float]
+) -> None:
+    """The hand hides a quarter to a half of the red cube: the silhouette fitted to what is left
+    finds it within 4 mm, where the centroid of what is left is off by over 8 mm."""
+    from s2r_cli.geometry.kinematics import READY_Q_RAD, FR3Kinematics
+
+    kin = FR3Kinematics()
+    goal = kin.fk(READY_Q_RAD)
+    goal[:3] = tcp_m
+    q = kin.ik(goal, np.array(READY_Q_RAD))
+    poses = {
+        "red": np.array([0.45, 0.0, SIZE / 2, 0, 0, 0, 1.0]),
+        "blue": np.array([0.5, 0.2, SIZE / 2, 0, 0, 0, 1.0]),
+    }
+    sim.reset(q, poses)
+    frames = {"sim": sim.camera.frame(), "lab": lab.frame(q, 0.08, poses)}
+    centroid_only = PerceptionConfig(occlusion_fit_below=0.0)
+    for backend, frame in frames.items():
+        plane = configured_table_plane(CFG, backend)
+        fitted = perceive(frame, plane, CFG.scene.cubes, CFG.perception)["red"]
+        plain = perceive(frame, plane, CFG.scene.cubes, centroid_only)["red"]
+        assert fitted.xy_m is not None and plain.xy_m is not None, (backend, fitted)
+        assert 0.5 <= fitted.visible_fraction < 0.85, (backend, fitted)
+        assert np.linalg.norm(np.subtract(fitted.xy_m, poses["red"][:2])) < 0.004, backend
+        assert np.linalg.norm(np.subtract(plain.xy_m, poses["red"][:2])) > 0.008, backend
+        assert fitted.uv_px == plain.uv_px  # uv_px stays the blob's centroid
+
+
 def test_bad_frames_are_one_line_errors() -> None:
     plane = configured_table_plane(CFG)
     cubes, pc = CFG.scene.cubes, CFG.perception

@@ -71,6 +71,13 @@ class PerceptionConfig(BaseModel):
         description="detected top-face area / an unoccluded top face's at that place: below it "
         "the cube is reported missing, not guessed",
     )
+    occlusion_fit_below: float = Field(
+        0.97,
+        ge=0,
+        le=1,
+        description="a cube less visible than this (and not missing) has its (x, y) from its "
+        "silhouette fitted to the pixels the occluder leaves, not its blob's centroid; 0: never",
+    )
     search_x_m: tuple[float, float] = Field(
         (-0.2, 1.0), description="cubes are looked for where they can be: the table (base x)"
     )

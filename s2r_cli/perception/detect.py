@@ -11,6 +11,11 @@ falls on the top, the sides are in shade).
   orthographic view, to a small fraction of a pixel at this camera's distance). ``top_face``
   maps the top face's centroid through a plane at the cube-top height instead. Measured on
   both renderers, ``blob`` is the more accurate (docs/ARCHITECTURE.md, "Perception").
+- A partly hidden cube (visible below ``perception.occlusion_fit_below`` and something other
+  than the table next to its blob): its ``(x, y)`` is where its silhouette best explains the
+  pixels the occluder leaves (:mod:`~s2r_cli.perception.occlusion`), not the centroid of what
+  is left, which moves towards the visible part. ``uv_px`` stays the blob's centroid (the
+  measured image point, which ``s2r calibrate --table-plane`` fits).
 - Yaw: the top face's outline mapped to the table is a square; the smallest rectangle around
   it gives the yaw. Any horizontal plane's homography serves: two parallel planes map onto each
   other through the eye by a homothety, which keeps angles. Yaw is about the base z axis, in
@@ -32,6 +37,7 @@ import numpy as np
 from s2r_cli.config import Config, CubeConfig, PerceptionConfig, SceneConfig
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.perception.colour import U8, check_frame, colour_mask, hue_of, to_hsv
+from s2r_cli.perception.occlusion import refine_xy
 from s2r_cli.perception.pinhole import cube_silhouette_px, pinhole_of
 from s2r_cli.perception.plane import TablePlane
 
@@ -134,7 +140,13 @@ def _centroid_px(mask: U8, x0: int, y0: int) -> tuple[float, float]:
 
 
 def _sight(
-    name: str, hsv: U8, hue: int, plane: TablePlane, size_m: float, cfg: PerceptionConfig
+    name: str,
+    rgb: U8,
+    hsv: U8,
+    hue: int,
+    plane: TablePlane,
+    size_m: float,
+    cfg: PerceptionConfig,
 ) -> CubeSighting:
     mask = colour_mask(hsv, hue, cfg.hue_tolerance_deg, cfg.min_saturation, cfg.min_value)
     part = _blob_on_table(mask, plane, cfg)
@@ -148,8 +160,13 @@ def _sight(
     yaw = _yaw_of(plane, face, x0, y0)
     z_centre_m = plane.z_m if cfg.feature == "blob" else plane.z_m - size_m / 2
     xy_t = (float(xy[0]), float(xy[1]))
-    expected_px = cube_silhouette_px(pinhole_of(plane), xy_t, z_centre_m, yaw, size_m)
+    camera = pinhole_of(plane)
+    expected_px = cube_silhouette_px(camera, xy_t, z_centre_m, yaw, size_m)
     fraction = min(area_px / expected_px, 1.0) if expected_px > 0 else 0.0
+    if cfg.min_visible_fraction <= fraction < cfg.occlusion_fit_below:
+        box = (x0, y0, w, h)
+        fitted = refine_xy(rgb, mask, box, camera, xy_t, z_centre_m, yaw, size_m)
+        xy_t = xy_t if fitted is None else fitted
     if fraction < cfg.min_visible_fraction:
         return CubeSighting(
             name,
@@ -177,7 +194,10 @@ def perceive(
     and a calibration at that height do."""
     frame = check_frame(rgb, plane.width, plane.height)
     hsv = to_hsv(frame)
-    return {c.name: _sight(c.name, hsv, hue_of(c.rgba), plane, cube_size_m, config) for c in cubes}
+    return {
+        c.name: _sight(c.name, frame, hsv, hue_of(c.rgba), plane, cube_size_m, config)
+        for c in cubes
+    }
 
 
 def perceive_scene(rgb: U8, plane: TablePlane, config: Config) -> dict[str, CubeSighting]:

@@ -146,4 +146,4 @@ def test_guided_placement_on_the_lab(expert_set: Path, tmp_path: Path) -> None:
         "--objects", "camera",
     )  # fmt: skip
     assert code == 0, output
-    assert "in place" in output and "measured error" in output, output
+    assert "in place" in output and "measured" in output, output

@@ -45,7 +45,11 @@ def test_gap_report_on_a_sim_replay(experts, sim_run, tmp_path):
 
 def test_gap_report_on_a_lab_replay_with_sim_baseline(experts, sim_run, tmp_path):
     lab = tmp_path / "lab"
-    replay_session(ReplayRequest(experts, lab, "lab", Config(), episodes="0"))
+    # on the lab's own clock: this test is about the report, not real time (a loaded machine
+    # made the wall-clock replay abort for real time, leaving nothing to compare)
+    cfg = Config.model_validate({"lab": {"clock": "lockstep"}})
+    replayed = replay_session(ReplayRequest(experts, lab, "lab", cfg, episodes="0"))
+    assert [e.status for e in replayed.results] == ["success"], replayed.results
     r = build_gap_report(experts, lab, sim_run, GapConfig())
     assert r.n_pairs == 1 and r.decomposition is not None and r.decomposition.n_paired == 1
     assert r.table.frechet.full.mean is not None and r.table.frechet.full.mean < 0.1

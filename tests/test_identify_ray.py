@@ -17,7 +17,7 @@ from s2r_cli.rollout import ReplayRequest, replay_session
 from s2r_cli.tasks import ALL_TASKS
 
 runner = CliRunner()
-STUDY = ("-p", "table_lateral_friction", "-p", "cube_lateral_friction",
+STUDY = ("--param", "table_lateral_friction", "--param", "cube_lateral_friction",
          "--generations", "2", "--population", "4")  # fmt: skip
 
 
@@ -47,7 +47,7 @@ def study(out: Path) -> dict[str, object]:
 @pytest.mark.slow
 def test_identify_on_ray_equals_the_local_pool(ray_head, world, tmp_path):
     experts, real = world
-    base = ("identify", "-e", str(experts), "-s", str(real), *STUDY)
+    base = ("identify", "-e", str(experts), "--session", str(real), *STUDY)
     local = runner.invoke(app, [*base, "-o", str(tmp_path / "local"), "-j", "2"])
     assert local.exit_code == 0, local.output
     on_ray = runner.invoke(app, [*base, "-o", str(tmp_path / "ray"), "--ray", ray_head.address])

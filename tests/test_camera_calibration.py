@@ -147,3 +147,23 @@ def test_guided_placement_on_the_lab(expert_set: Path, tmp_path: Path) -> None:
     )  # fmt: skip
     assert code == 0, output
     assert "in place" in output and "measured" in output, output
+
+
+@pytest.mark.slow
+def test_evaluate_reads_the_perceived_poses_on_the_lab(tmp_path: Path) -> None:
+    """``--objects camera``: the scripted expert plans from the camera's poses (no oracle)."""
+    code, output = _run(
+        "evaluate", "--policy", "scripted", "--backend", "lab", "--objects", "camera",
+        "--trials", "1", "--tasks", "push_left_red", "--out", str(tmp_path / "e"),
+    )  # fmt: skip
+    assert code == 0, output
+    assert "1/1" in output, output
+    # the same trial with a camera that finds no cube (its search region off the table): the
+    # policy gets no poses, so the ones above were the camera's
+    code, output = _run(
+        "evaluate", "--policy", "scripted", "--backend", "lab", "--objects", "camera",
+        "--trials", "1", "--tasks", "push_left_red", "--out", str(tmp_path / "blind"),
+        "--set", "perception.search_x_m=[0.95,1.0]",
+    )  # fmt: skip
+    assert code == 0, output
+    assert "0/1" in output and "the observation has no object poses" in " ".join(output.split())

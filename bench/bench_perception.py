@@ -8,6 +8,10 @@ Per round, on the same scene (two cubes at known poses, the arm at its ready pos
   (``cv2.setNumThreads(1)``), this process pinned to one core where the OS allows (the lab's
   renderer process is not).
 
+- ``hidden sim`` / ``hidden lab``: ``perceive`` of a frame where the lowered hand hides a
+  quarter of the red cube, whose position then comes from the silhouette fit
+  (``perception.occlusion_fit_below``), the costly case.
+
 Rounds are interleaved and the median per round is reported (a shared 2-core machine swings
 single timings by 2x); ratios are against the capture of the same frame. The issue's goal:
 <= 5 ms per 256x256 frame on one core.
@@ -29,11 +33,16 @@ from s2r_cli.backends.lab.still import LabStill
 from s2r_cli.backends.sim.backend import SimBackend
 from s2r_cli.backends.sim.params import sim_params_from_config
 from s2r_cli.config import Config
+from s2r_cli.geometry.kinematics import READY_Q_RAD, FR3Kinematics
 from s2r_cli.perception import configured_table_plane, perceive_scene
 
 CUBES = {
     "red": np.array([0.5, -0.1, 0.025, 0.0, 0.0, 0.19867, 0.98007]),
     "blue": np.array([0.45, 0.12, 0.025, 0.0, 0.0, 0.0, 1.0]),
+}
+HIDDEN = {
+    "red": np.array([0.45, 0.0, 0.025, 0.0, 0.0, 0.0, 1.0]),
+    "blue": np.array([0.5, 0.2, 0.025, 0.0, 0.0, 0.0, 1.0]),
 }
 
 
@@ -46,9 +55,19 @@ def main() -> None:
     cfg = Config()
     cam = cfg.camera.model_copy(update={"width": args.size, "height": args.size})
     cfg = cfg.model_copy(update={"camera": cam})
-    t: dict[str, list[float]] = {
-        k: [] for k in ("capture sim", "perceive sim", "capture lab", "perceive lab")
-    }
+    names = (
+        "capture sim",
+        "perceive sim",
+        "hidden sim",
+        "capture lab",
+        "perceive lab",
+        "hidden lab",
+    )
+    t: dict[str, list[float]] = {k: [] for k in names}
+    kin = FR3Kinematics()
+    goal = kin.fk(READY_Q_RAD)
+    goal[:3] = (0.5, 0.0, 0.06)  # the hand in front of the red cube of HIDDEN
+    q_hide = kin.ik(goal, np.array(READY_Q_RAD))
     with SimBackend(sim_params_from_config(cfg)) as sim, LabStill(cfg) as lab:
         if hasattr(os, "sched_setaffinity"):  # after the renderer's process started: not it
             os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
@@ -59,9 +78,14 @@ def main() -> None:
         }
         q0, w0 = cfg.robot.ready_q_rad, cfg.robot.gripper_open_width_m
         capture = {"sim": sim.camera.frame, "lab": lambda: lab.frame(q0, w0, CUBES)}
+        sim.reset(q_hide, HIDDEN)
+        hidden = {"sim": sim.camera.frame(), "lab": lab.frame(q_hide, w0, HIDDEN)}
+        sim.reset(object_poses=CUBES)
         for world in ("sim", "lab"):  # warm up: first calls compile, allocate, fill caches
             seen = perceive_scene(capture[world](), planes[world], cfg)
             assert all(s.xy_m is not None for s in seen.values()), seen
+            red = perceive_scene(hidden[world], planes[world], cfg)["red"]
+            assert red.xy_m is not None and red.visible_fraction < 0.9, red
         for _ in range(args.rounds):
             for world in ("sim", "lab"):
                 t0 = time.perf_counter()
@@ -69,15 +93,19 @@ def main() -> None:
                 t1 = time.perf_counter()
                 perceive_scene(frame, planes[world], cfg)
                 t2 = time.perf_counter()
+                perceive_scene(hidden[world], planes[world], cfg)
+                t3 = time.perf_counter()
                 t[f"capture {world}"].append(t1 - t0)
                 t[f"perceive {world}"].append(t2 - t1)
+                t[f"hidden {world}"].append(t3 - t2)
     med = {k: statistics.median(v) for k, v in t.items()}
     print(f"{args.size}x{args.size} px, {args.rounds} rounds, median per frame, 1 core:")
     for k, v in med.items():
         print(f"  {k:<13} {1000 * v:8.2f} ms")
     for world in ("sim", "lab"):
         ratio = med[f"perceive {world}"] / med[f"capture {world}"]
-        print(f"  perceive / capture {world}: {ratio:.3f}")
+        hid = med[f"hidden {world}"] / med[f"capture {world}"]
+        print(f"  perceive / capture {world}: {ratio:.3f} (a cube partly hidden: {hid:.3f})")
 
 
 if __name__ == "__main__":

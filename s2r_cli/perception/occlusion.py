@@ -18,6 +18,7 @@ import math
 import cv2
 import numpy as np
 
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.perception.colour import U8
 from s2r_cli.perception.pinhole import Pinhole
 
@@ -67,27 +68,30 @@ def refine_xy(
     if int((ring & ~shows_table).sum()) < MIN_OCCLUDER_PX:
         return None
     corners = _corners(yaw_rad, size_m)
-    canvas = np.zeros(cube.shape, dtype=np.uint8)
+    canvas = np.zeros(cube.shape, dtype=np.float32)
+    # cost = cube pixels outside the silhouette + silhouette pixels showing the table
+    #      = |cube| + sum over the silhouette of (shows_table - cube)
+    weight = (shows_table.astype(np.float32) - cube.astype(np.float32)).ravel()
+    n_cube = int(cube.sum())
     scale = float(1 << SHIFT)
     origin = np.array([ax + 0.5, ay + 0.5])  # pixel centres at i + 0.5
 
-    def cost(x: float, y: float) -> int:
-        uv = pinhole.project(corners + np.array([x, y, z_centre_m])) - origin
-        hull = cv2.convexHull(np.round(uv * scale).astype(np.int32))
-        canvas.fill(0)
-        cv2.fillConvexPoly(canvas, hull, 1, lineType=cv2.LINE_8, shift=SHIFT)
-        sil = canvas.astype(bool)
-        return int((cube & ~sil).sum() + (sil & shows_table).sum())
+    def costs(centres: F64) -> list[int]:
+        pts = (corners[None, :, :] + centres[:, None, :]).reshape(-1, 3)
+        uv = np.round((pinhole.project(pts) - origin) * scale).astype(np.int32)
+        out = []
+        for quad in uv.reshape(len(centres), 8, 2):
+            canvas.fill(0.0)
+            cv2.fillConvexPoly(canvas, cv2.convexHull(quad), 1.0, lineType=cv2.LINE_8, shift=SHIFT)
+            out.append(n_cube + round(float(canvas.ravel() @ weight)))
+        return out
 
     best = xy_m
     for half, step in GRIDS_M:
         offsets = np.arange(-half, half + step / 2, step)
-        scores = [
-            (cost(best[0] + float(dx), best[1] + float(dy)), float(dx), float(dy))
-            for dx in offsets
-            for dy in offsets
-        ]
-        low = min(s[0] for s in scores)
-        ties = np.array([(dx, dy) for s, dx, dy in scores if s == low])
+        d = np.array([(dx, dy) for dx in offsets for dy in offsets])
+        centres = np.c_[best[0] + d[:, 0], best[1] + d[:, 1], np.full(len(d), z_centre_m)]
+        scores = np.array(costs(centres))
+        ties = d[scores == scores.min()]
         best = (best[0] + float(ties[:, 0].mean()), best[1] + float(ties[:, 1].mean()))
     return best

@@ -21,7 +21,9 @@ from s2r_cli.perception import (
     CubeSighting,
     TablePlane,
     configured_table_plane,
+    feature_height_m,
     perceive,
+    perceive_scene,
     table_plane_of,
     wrap_quarter_turn,
 )
@@ -187,6 +189,16 @@ def test_cubes_in_sim_frames_match_the_ground_truth(sim: SimBackend) -> None:
         check_sightings(
             perceive(sim_frame(sim, poses), plane, CFG.scene.cubes, CFG.perception), poses
         )
+
+
+def test_the_top_face_feature_maps_at_the_cube_top_height(sim: SimBackend) -> None:
+    pc = CFG.perception.model_copy(update={"feature": "top_face"})
+    cfg = CFG.model_copy(update={"perception": pc})
+    assert feature_height_m(cfg) == SIZE and feature_height_m(CFG) == SIZE / 2
+    plane = configured_table_plane(cfg, "sim")
+    assert plane.z_m == SIZE
+    for poses in scenes(3, seed=3):
+        check_sightings(perceive_scene(sim_frame(sim, poses), plane, cfg), poses)
 
 
 def test_cubes_in_lab_frames_match_the_ground_truth(lab: LabStill) -> None:

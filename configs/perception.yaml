@@ -11,5 +11,5 @@ search_x_m:
 search_y_m:
 - -0.7
 - 0.7
-# the calibrated camera: s2r calibrate --camera --out FILE writes {H_px_to_table, z_m, width, height}
+# the calibrated camera: s2r calibrate --table-plane --out FILE writes {H_px_to_table, z_m, width, height}
 table_plane: null

@@ -14,7 +14,7 @@ Row3 = tuple[float, float, float]
 
 
 class TablePlaneConfig(BaseModel):
-    """A calibrated table-plane model (``s2r calibrate --camera`` writes it): the homography
+    """A calibrated table-plane model (``s2r calibrate --table-plane`` writes it): the homography
     from pixels ``(u, v)`` (pixel centres at ``i + 0.5``) to base-frame ``(x, y)`` metres on
     the plane ``z = z_m``, valid for ``width x height`` images."""
 
@@ -84,6 +84,6 @@ class PerceptionConfig(BaseModel):
     search_y_m: tuple[float, float] = Field((-0.7, 0.7), description="and base y")
     table_plane: TablePlaneConfig | None = Field(
         None,
-        description="the calibrated camera (s2r calibrate --camera); None: on sim and lab the "
+        description="the calibrated camera (s2r calibrate --table-plane); None: on sim and lab the "
         "model follows from the configured camera, on fr3 it is required",
     )

@@ -227,6 +227,6 @@ def configured_table_plane(config: Config, backend: str | None = None) -> TableP
 
 
 def table_plane_of(config: Config) -> TablePlane | None:
-    """The calibrated model ``perception.table_plane`` (``s2r calibrate --camera``), or None."""
+    """The calibrated model ``perception.table_plane`` (``s2r calibrate --table-plane``), or None."""
     tp = config.perception.table_plane
     return None if tp is None else TablePlane.from_dict(tp)

@@ -133,6 +133,19 @@ def camera_set(args: argparse.Namespace) -> list[str]:
     return ["--set", f"camera.height={h}", "--set", f"camera.width={w}"]
 
 
+#: the worlds a policy is evaluated in: a backend, and ``lab_camera``, the lab whose object
+#: poses come from its camera (``--objects camera``), measured on the default 256x256 frame
+#: (a state policy reads no image; the perception is not made for 4-px cubes at 96x96)
+WORLDS = ("sim", "lab", "lab_camera")
+
+
+def world_args(world: str, cam: list[str]) -> list[str]:
+    """The ``s2r evaluate`` arguments of ``world`` (``cam``: the runner's camera size)."""
+    if world == "lab_camera":
+        return ["--backend", "lab", "--objects", "camera"]
+    return ["--backend", world, *cam]
+
+
 def act_args(args: argparse.Namespace, vision: bool) -> list[str]:
     dim = args.vision_dim if vision else args.state_dim
     out = [
@@ -285,7 +298,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-seed", type=int, default=7, help="held-out evaluation scenes")
-    p.add_argument("--worlds", default="sim,lab")
+    p.add_argument("--worlds", default="sim,lab", help=f"of {','.join(WORLDS)}")
     p.add_argument("--dry-run", action="store_true", help="print the commands only")
     p.add_argument(
         "--only", default="", help="run only stages whose names start so (comma list), e.g. eval_"
@@ -304,6 +317,9 @@ def main(argv: list[str] | None = None) -> int:
     bad = [r for r in args.rows if r not in ROWS]
     if bad:
         p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")
+    bad = [w for w in args.worlds.split(",") if w and w not in WORLDS]
+    if bad:
+        p.error(f"--worlds: unknown {bad}; worlds are {', '.join(WORLDS)}")
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("LP_NUM_THREADS", "1")
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -366,9 +382,9 @@ def main(argv: list[str] | None = None) -> int:
         for world in worlds:
             run.stage(
                 f"eval_{name}_{world}",
-                s2r("evaluate", *pols[name], "--backend", world, "--trials", str(args.trials),
+                s2r("evaluate", *pols[name], *world_args(world, cam), "--trials", str(args.trials),
                     "--seed", str(args.eval_seed), "--device", args.device,
-                    "--out", str(out / "eval" / f"{name}_{world}"), "--resume", *cam),
+                    "--out", str(out / "eval" / f"{name}_{world}"), "--resume"),
                 retries=3,
             )  # fmt: skip
 

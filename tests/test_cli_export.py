@@ -140,3 +140,17 @@ def test_bad_image_size(expert_set: Path, tmp_path: Path, size: str, message: st
     result = export(expert_set, tmp_path / "out", "local/x", "--image-size", size)
     assert error_line(result) == f"error: {message}"
     assert not (tmp_path / "out").exists()
+
+
+def test_objects_source_is_checked(expert_set: Path, tmp_path: Path) -> None:
+    result = export(expert_set, tmp_path / "out", "local/x", "--objects", "oracle")
+    assert error_line(result) == "error: --objects 'oracle': expected 'truth' or 'camera'"
+    result = export(
+        expert_set, tmp_path / "out", "local/x", "--objects", "camera", "--no-images",
+        "--env-state", "task,objects",
+    )  # fmt: skip
+    assert error_line(result) == (
+        f"error: --objects camera: {expert_set} is an expert set, whose object poses are the "
+        "simulator's; the camera's are in a session recorded with --objects camera"
+    )
+    assert not (tmp_path / "out").exists()

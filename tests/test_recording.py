@@ -548,5 +548,48 @@ def test_reference_mcap_reader_decodes_every_message(bag: Path, data: dict) -> N
                 assert stamp.sec * 10**9 + stamp.nanosec == message.log_time
                 q.append(list(decoded.position)[:7])
     assert counts[tp.JOINT_STATES] == N_STATES and counts[tp.IMAGE] == M * K
-    assert set(counts) == set(tp.MSGTYPES)
+    # every topic but the camera's measured poses (this episode was not measured by a camera)
+    assert set(counts) == set(tp.MSGTYPES) - {tp.OBJECTS_MEASURED}
     np.testing.assert_array_equal(q, data["q"])
+
+
+# -- the two object-pose tracks ----------------------------------------------------------------------
+
+
+def _objects_bag(path: Path, *, truth: bool, measured: bool, shift_m: float = 0.002) -> Path:
+    """A bag whose cubes are recorded as ground truth and/or measured (``shift_m`` off in x)."""
+    pose = np.array([0.5, 0.1, 0.025, 0, 0, 0, 1.0])
+    with EpisodeRecorder(path, metadata(), t_start_s=2.0, object_names=OBJECT_NAMES) as rec:
+        _some_recording(rec)
+        for i in range(3):
+            t = 2.0 + 0.1 * i
+            if truth:
+                rec.record_objects(t, dict.fromkeys(OBJECT_NAMES, pose))
+            if measured:
+                seen = pose + np.array([shift_m, 0, 0, 0, 0, 0, 0])
+                rec.record_objects(t, dict.fromkeys(OBJECT_NAMES, seen), measured=True)
+    return path
+
+
+def test_object_tracks_by_source_and_the_camera_error(tmp_path: Path) -> None:
+    from s2r_cli.recorded.camera_error import camera_errors_m, summarise_camera_errors
+
+    both = read_episode_bag(_objects_bag(tmp_path / "both", truth=True, measured=True))
+    assert both.objects().source == "truth" and both.objects().topic == tp.OBJECTS
+    camera = both.objects("camera")
+    assert camera.topic == tp.OBJECTS_MEASURED and camera.poses.shape == (3, 2, 7)
+    assert camera.poses[0, 0, 0] == pytest.approx(0.502)
+    assert camera_errors_m(both) == pytest.approx(np.full(6, 0.002))
+    summary = summarise_camera_errors([both])
+    assert summary is not None and summary.n == 6 and summary.median_m == pytest.approx(0.002)
+    assert "median 2.0 mm" in summary.line()
+
+    real_cell = read_episode_bag(_objects_bag(tmp_path / "real", truth=False, measured=True))
+    assert real_cell.objects().source == "camera"  # no ground truth: the camera's
+    assert len(real_cell.objects("truth").t_s) == 0
+    assert camera_errors_m(real_cell).size == 0 and summarise_camera_errors([real_cell]) is None
+
+    sim = read_episode_bag(_objects_bag(tmp_path / "sim", truth=True, measured=False))
+    assert len(sim.objects("camera").t_s) == 0
+    with pytest.raises(ValueError, match="object source 'oracle': expected truth or camera"):
+        sim.objects("oracle")

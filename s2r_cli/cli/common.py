@@ -142,7 +142,12 @@ RobotIpOpt = Annotated[
     str | None, typer.Option("--robot-ip", help="FR3 FCI address (fr3 backend).")
 ]
 CameraOpt = Annotated[
-    str | None, typer.Option("--camera", help="OpenCV camera index or path (fr3 backend).")
+    str | None,
+    typer.Option(
+        "--camera",
+        help="OpenCV camera index or path (fr3 backend); recorded:BAG plays back the frames "
+        "of an episode bag (a dry run without a camera).",
+    ),
 ]
 ObjectsOpt = Annotated[
     str | None,

@@ -13,7 +13,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from s2r_cli.errors import RequestError
+from s2r_cli.errors import RequestError, choices
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import (
     ExportEpisode,
@@ -26,6 +26,7 @@ from s2r_cli.export.sidecar import SIDECAR_NAME
 from s2r_cli.export.sources import SourceEpisode, open_source
 from s2r_cli.policy.env_state import EnvStateSpec
 from s2r_cli.progress import Progress, ProgressFn, no_progress
+from s2r_cli.recording.topics import OBJECT_TOPICS
 from s2r_cli.storage.out_dir import OutMode, claim_out
 
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
@@ -50,7 +51,9 @@ class ExportRequest:
     must be empty unless ``resume`` (append the episodes not yet exported: from this source, or
     another one with the same features, e.g. co-training) or ``overwrite`` (replace an
     export). ``env_state``: write ``observation.environment_state``; ``images=False``: no
-    camera. ``export``: the ``export`` config section. Field names are the ``s2r
+    camera. ``objects``: a session's object poses (``truth``: ``/s2r/objects``, ``camera``:
+    ``/s2r/objects/measured``; ``None``: the ground truth where recorded, else the camera's).
+    ``export``: the ``export`` config section. Field names are the ``s2r
     export-lerobot`` parameters' (errors name them)."""
 
     source: Path
@@ -62,6 +65,7 @@ class ExportRequest:
     image_size: tuple[int, int] | None = None
     env_state: EnvStateSpec | None = None
     images: bool = True
+    objects: str | None = None
     export: ExportConfig = field(default_factory=ExportConfig)
 
     def __post_init__(self) -> None:
@@ -74,6 +78,10 @@ class ExportRequest:
             raise RequestError(
                 f"{{image_size}} {self.image_size[0]}x{self.image_size[1]}: expected at least "
                 "16 pixels per side"
+            )
+        if self.objects not in (None, *OBJECT_TOPICS):
+            raise RequestError(
+                f"{{objects}} {self.objects!r}: expected {choices(tuple(OBJECT_TOPICS))}"
             )
 
 
@@ -129,7 +137,7 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
     if not resume and out.is_dir():
         out.rmdir()  # empty (or emptied by overwrite): LeRobot creates the dataset folder
     require_lerobot()  # fail before reading anything
-    src = open_source(source, config, env_state, images)
+    src = open_source(source, config, env_state, images, request.objects)
     entries = src.episodes()
     skipped: list[SkippedEpisode] = []
     todo: list[SourceEpisode] = []

@@ -71,17 +71,25 @@ def open_source(
     config: ExportConfig | None = None,
     env_state: EnvStateSpec | None = None,
     images: bool = True,
+    objects: str | None = None,
 ) -> Source:
     """The session or expert set at ``path``; ExportError naming both markers otherwise.
     ``env_state``: the ``observation.environment_state`` each loaded episode carries;
-    ``images=False``: an expert set without images is accepted (and none are loaded)."""
+    ``images=False``: an expert set without images is accepted (and none are loaded);
+    ``objects``: a session's object poses (``truth``, ``camera``; ``None``: the ground truth
+    where recorded, else the camera's)."""
     config = config or ExportConfig()
     path = Path(path)
     if (path / SESSION_INDEX).is_file():
-        return SessionSource(path, config, env_state)
+        return SessionSource(path, config, env_state, objects)
     if (path / MANIFEST).is_file() or (
         path.is_dir() and any((d / MANIFEST).is_file() for d in path.iterdir() if d.is_dir())
     ):
+        if objects == "camera":
+            raise RequestError(
+                f"{{objects}} camera: {path} is an expert set, whose object poses are the "
+                "simulator's; the camera's are in a session recorded with --objects camera"
+            )
         return ExpertSetSource(path, config, env_state, images)
     what = "does not exist" if not path.exists() else "is neither a session nor an expert set"
     raise ExportError(
@@ -135,8 +143,10 @@ def _env_state(
         return None, ()
     if spec.needs_poses and (object_poses is None or not object_names):
         raise RequestError(
-            f"{where}: {{env_state}} {spec} needs recorded object poses ({tp.OBJECTS}), and "
-            "this source has none (a real cell does not know them); use {env_state} task"
+            f"{where}: {{env_state}} {spec} needs recorded object poses "
+            f"({' or '.join(tp.OBJECT_TOPICS.values())}), and this source has none (a real "
+            "cell has them only from its camera: record with --objects camera); use "
+            "{env_state} task"
         )
     try:
         rows = spec.rows(task, object_poses if spec.needs_poses else None, n)
@@ -154,7 +164,11 @@ class SessionSource:
     kind = "session"
 
     def __init__(
-        self, path: Path, config: ExportConfig, env_state: EnvStateSpec | None = None
+        self,
+        path: Path,
+        config: ExportConfig,
+        env_state: EnvStateSpec | None = None,
+        objects: str | None = None,
     ) -> None:
         from s2r_cli.recorded.rule import EpisodeRule
         from s2r_cli.storage.session import Session
@@ -162,6 +176,7 @@ class SessionSource:
         self.path = Path(path)
         self.config = config
         self.env_state = env_state
+        self.objects = objects
         session = Session.open(self.path)  # SessionError naming the file and field if invalid
         rule = EpisodeRule.of_session(session)
         self.session_kind = session.info.kind
@@ -245,9 +260,10 @@ class SessionSource:
             bag.metadata.get("instruction") or self._instructions.get(entry.source_id) or ""
         )
         poses = None
-        if self.env_state is not None and len(bag.object_t_s) and bag.object_names:
-            i_obj = _asof(bag.object_t_s, t, i_bound, f"{where}: {tp.OBJECTS}")
-            poses = bag.object_poses[i_obj]
+        track = bag.objects(self.objects)
+        if self.env_state is not None and len(track.t_s) and bag.object_names:
+            i_obj = _asof(track.t_s, t, i_bound, f"{where}: {track.topic}")
+            poses = track.poses[i_obj]
         task = str(bag.metadata.get("task") or self._tasks.get(entry.source_id) or "")
         env, env_names = _env_state(self.env_state, where, task, bag.object_names, poses, len(t))
         return ExportEpisode(

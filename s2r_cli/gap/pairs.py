@@ -42,6 +42,7 @@ from s2r_cli.gap.inputs import ExcludedEpisode, PairInput
 from s2r_cli.gap.paths import measured_path, object_positions, sim_target_path, target_object
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.progress import ProgressFn, no_progress
+from s2r_cli.recorded.camera_error import summarise_camera_errors
 from s2r_cli.recorded.checks import (
     CHUNK_TOLERANCE,
     TARGET_TOLERANCE_M,
@@ -51,6 +52,8 @@ from s2r_cli.recorded.checks import (
 )
 from s2r_cli.recorded.reader import RecordedEpisode, read_session, recorded_episodes
 from s2r_cli.recorded.rule import EpisodeRule
+from s2r_cli.recording import topics as tp
+from s2r_cli.recording.reader import BagEpisode
 from s2r_cli.storage.session import Session
 
 __all__ = [
@@ -141,6 +144,7 @@ def load_pairs(
     no_baseline: list[int] = []
     baseline_problems: list[str] = []
     rule = EpisodeRule.of_session(session)
+    bags: list[BagEpisode] = []
     for rec in recorded_episodes(
         session, rule, experts, strict=strict, progress=progress, stage="loading episodes"
     ):
@@ -149,6 +153,7 @@ def load_pairs(
             excluded.append(ExcludedEpisode(eid, entry.task, str(rec.excluded), rec.success))
             continue
         bag, ep = rec.bag, rec.expert
+        bags.append(bag)
         try:
             t_s, T = measured_path(bag)
             sim, chunk = sim_target_path(ep)
@@ -199,6 +204,14 @@ def load_pairs(
         reasons = "; ".join(f"episode {x.episode_id}: {x.reason}" for x in excluded[:2])
         more = f" (and {len(excluded) - 2} more)" if len(excluded) > 2 else ""
         raise SessionError(f"{session_dir}: no episode could be compared: {reasons}{more}")
+    if any(b.objects().source == "camera" for b in bags):
+        notes.append(
+            f"object poses: the camera's ({tp.OBJECTS_MEASURED}), the session records no ground "
+            "truth: the object gap holds the perception error"
+        )
+    camera = summarise_camera_errors(bags)
+    if camera is not None:
+        notes.append(camera.line())
     if baseline is not None and no_baseline:
         first = f" (first: {baseline_problems[0]})" if baseline_problems else ""
         notes.append(

@@ -47,8 +47,11 @@ def target_object(task: str, object_names: tuple[str, ...]) -> int | None:
 
 
 def object_positions(bag: BagEpisode, task: str) -> tuple[F64 | None, F64 | None]:
-    """Initial and final position of the pushed cube in the bag's ``/s2r/objects``, if any."""
+    """Initial and final position of the pushed cube in the bag's object poses, if any: the
+    ground truth (``/s2r/objects``, sim and lab), else the camera's (``/s2r/objects/measured``,
+    a real cell)."""
     idx = target_object(task, bag.object_names)
-    if idx is None or len(bag.object_poses) == 0:
+    track = bag.objects()
+    if idx is None or len(track.poses) == 0:
         return None, None
-    return bag.object_poses[0, idx, :3], bag.object_poses[-1, idx, :3]
+    return track.poses[0, idx, :3], track.poses[-1, idx, :3]

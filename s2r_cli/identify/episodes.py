@@ -98,7 +98,8 @@ def load_measured(
             )
             continue
         t0 = float(bag.joint_t_s[0])
-        keep = bag.object_t_s >= t0
+        track = bag.objects()  # the ground truth (lab), else the camera's (a real cell)
+        keep = track.t_s >= t0
         out.append(
             MeasuredEpisode(
                 episode_id=rec.episode_id,
@@ -109,8 +110,8 @@ def load_measured(
                 q_rad=np.asarray(bag.q_rad),
                 gripper_t_s=np.asarray(bag.gripper_t_s - t0),
                 gripper_width_m=np.asarray(bag.gripper_width_m),
-                object_t_s=np.asarray(bag.object_t_s[keep] - t0),
-                object_poses=np.asarray(bag.object_poses[keep]),
+                object_t_s=np.asarray(track.t_s[keep] - t0),
+                object_poses=np.asarray(track.poses[keep]),
             )
         )
     if not out:

@@ -9,5 +9,7 @@ recorded episode is and name the same reason for every episode they leave out:
 * :class:`~s2r_cli.recorded.rule.EpisodeRule` is the one validity rule: a label, a run that
   kept real time by the bound stored in the session's own config, object poses where needed;
 * :func:`~s2r_cli.recorded.reader.recorded_episodes` pairs each entry with its bag and, given
-  an expert set, its expert episode (:mod:`s2r_cli.recorded.checks`), and applies the rule.
+  an expert set, its expert episode (:mod:`s2r_cli.recorded.checks`), and applies the rule;
+* :mod:`~s2r_cli.recorded.camera_error`: the camera's measured object poses against the
+  ground truth, where a bag holds both (the lab with ``--objects camera``).
 """

@@ -67,11 +67,14 @@ class EpisodeRule:
 
     ``min_sim_wall``: the real-time bound (:meth:`of_session` reads the session's own);
     ``needs_bag``: the reader reads the recording (``rank-agreement`` reads labels alone);
-    ``needs_objects``: a bag must hold at least two ``/s2r/objects`` samples."""
+    ``needs_objects``: a bag must hold at least two object-pose samples of ``objects``
+    (:meth:`~s2r_cli.recording.reader.BagEpisode.objects`: ``truth``, ``camera``, or ``None``:
+    the ground truth where recorded, else the camera's)."""
 
     min_sim_wall: float = RealtimeBound().min_sim_wall
     needs_bag: bool = True
     needs_objects: bool = False
+    objects: str | None = None
 
     @classmethod
     def of_session(
@@ -102,9 +105,14 @@ class EpisodeRule:
         """Why the entry's (read) bag does not count, or ``None``."""
         if len(bag.tcp_t_s) < 2:
             return f"{bag.path}: {len(bag.tcp_t_s)} {tp.TCP_POSE} message(s), need at least 2"
-        if self.needs_objects and len(bag.object_poses) < 2:
+        if self.needs_objects and len(bag.objects(self.objects).t_s) < 2:
+            topics = (
+                " or ".join(tp.OBJECT_TOPICS.values())
+                if self.objects is None
+                else tp.OBJECT_TOPICS[self.objects]
+            )
             return (
-                f"{bag.path}: no object poses ({tp.OBJECTS}): a real cell records them only "
-                "when it measures the cubes"
+                f"{bag.path}: no object poses ({topics}): a real cell records them only "
+                "when its camera measures the cubes (--objects camera)"
             )
         return None

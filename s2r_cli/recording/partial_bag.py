@@ -65,7 +65,7 @@ class PartialBag:
     def create(
         self, *, with_objects: bool, t_start_ns: int, metadata_cdr: bytes | memoryview
     ) -> dict[str, Connection]:
-        """Create the bag, register every topic (``/s2r/objects`` only ``with_objects``),
+        """Create the bag, register every topic (the object topics only ``with_objects``),
         write the ``/s2r/episode`` message; the connections by topic name."""
         if self.path.exists():
             raise BagError(f"{self.path}: a bag already exists there; refusing to overwrite it")
@@ -81,7 +81,7 @@ class PartialBag:
             connections = {
                 t.name: writer.add_connection(t.name, t.msgtype, typestore=ts)
                 for t in tp.TOPICS
-                if t.name != tp.OBJECTS or with_objects
+                if t.name not in tp.OBJECT_TOPICS.values() or with_objects
             }
             writer.write(connections[tp.EPISODE], t_start_ns, metadata_cdr)
         except (WriterError, OSError) as err:

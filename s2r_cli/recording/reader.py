@@ -17,7 +17,7 @@ import struct
 from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -100,6 +100,16 @@ def asof_indices(
     return idx.astype(np.int64)
 
 
+class ObjectTrack(NamedTuple):
+    """One object-pose topic of a bag: ``source`` (``truth``/``camera``), its ``topic``, the
+    stamps ``t_s`` ``(O,)`` (backend clock) and ``poses`` ``(O, n_obj, 7)`` ``T_base_object``."""
+
+    source: str
+    topic: str
+    t_s: F64
+    poses: F64
+
+
 @dataclass(frozen=True, eq=False)
 class BagEpisode:
     """An episode bag as read-only numpy arrays, one group per topic (times in seconds on the
@@ -129,9 +139,23 @@ class BagEpisode:
     chunks: F64  # (C, k, 8)
     image_t_s: F64  # (I,)
     object_names: tuple[str, ...]
-    object_t_s: F64  # (O,)
+    object_t_s: F64  # (O,) /s2r/objects: the ground truth (sim, lab)
     object_poses: F64  # (O, n_obj, 7)
+    measured_t_s: F64  # (P,) /s2r/objects/measured: the camera's (--objects camera)
+    measured_poses: F64  # (P, n_obj, 7)
     _image_ns: tuple[int, ...] = field(repr=False, default=())
+
+    def objects(self, source: str | None = None) -> ObjectTrack:
+        """The object poses of ``source``: ``truth`` (``/s2r/objects``), ``camera``
+        (``/s2r/objects/measured``), or ``None``: the ground truth where the bag has it, else
+        the camera's (a real cell's). An absent track is empty (``len(track.t_s) == 0``)."""
+        if source not in (None, *tp.OBJECT_TOPICS):
+            raise ValueError(f"object source {source!r}: expected truth or camera")
+        if source is None:
+            source = "truth" if len(self.object_t_s) or not len(self.measured_t_s) else "camera"
+        if source == "truth":
+            return ObjectTrack(source, tp.OBJECTS, self.object_t_s, self.object_poses)
+        return ObjectTrack(source, tp.OBJECTS_MEASURED, self.measured_t_s, self.measured_poses)
 
     @property
     def n_images(self) -> int:
@@ -237,6 +261,7 @@ def _read(path: Path, required: Collection[str]) -> BagEpisode:
     g: list[float] = []
     chunks: list[F64] = []
     objects: list[F64] = []
+    measured: list[F64] = []
 
     def where(topic: str, t: int) -> str:
         return f"{path}: {topic} at t={t * 1e-9:.6f} s"
@@ -282,8 +307,8 @@ def _read(path: Path, required: Collection[str]) -> BagEpisode:
                 (width if topic == tp.GRIPPER_WIDTH else g).append(float(msg.position[0]))
             elif topic == tp.ACTION_CHUNK:
                 chunks.append(_chunk(msg, where(topic, t)))
-            elif topic == tp.OBJECTS:
-                objects.append(
+            elif topic in (tp.OBJECTS, tp.OBJECTS_MEASURED):
+                (objects if topic == tp.OBJECTS else measured).append(
                     np.array([_pose(p) for p in msg.poses], dtype=np.float64).reshape(-1, 7)
                 )
             elif topic == tp.EPISODE:
@@ -308,12 +333,13 @@ def _read(path: Path, required: Collection[str]) -> BagEpisode:
             f"{path}: {tp.ACTION_CHUNK}: chunks of different sizes {sorted({c.shape[0] for c in chunks})}"
         )
     object_names = tuple(str(n) for n in metadata.get("object_names", []))
-    for i, o in enumerate(objects):
-        if o.shape[0] != len(object_names):
-            t = ns[tp.OBJECTS][i]
-            raise BagError(
-                f"{where(tp.OBJECTS, t)}: {o.shape[0]} poses, metadata object_names has {len(object_names)}"
-            )
+    for topic, rows in ((tp.OBJECTS, objects), (tp.OBJECTS_MEASURED, measured)):
+        for i, o in enumerate(rows):
+            if o.shape[0] != len(object_names):
+                t = ns[topic][i]
+                raise BagError(
+                    f"{where(topic, t)}: {o.shape[0]} poses, metadata object_names has {len(object_names)}"
+                )
 
     def stack(rows: list[F64], shape_tail: tuple[int, ...]) -> F64:
         if not rows:
@@ -343,6 +369,8 @@ def _read(path: Path, required: Collection[str]) -> BagEpisode:
         object_names=object_names,
         object_t_s=_ns_to_s(ns[tp.OBJECTS]),
         object_poses=stack(objects, (len(object_names), 7)),
+        measured_t_s=_ns_to_s(ns[tp.OBJECTS_MEASURED]),
+        measured_poses=stack(measured, (len(object_names), 7)),
         _image_ns=tuple(ns[tp.IMAGE]),
     )
 

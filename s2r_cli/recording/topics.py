@@ -41,6 +41,7 @@ IMAGE = "/camera/color/image_raw"
 ACTION_CHUNK = "/action_chunk"
 EPISODE = "/s2r/episode"
 OBJECTS = "/s2r/objects"
+OBJECTS_MEASURED = "/s2r/objects/measured"
 
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 POSE_STAMPED_TYPE = "geometry_msgs/msg/PoseStamped"
@@ -69,7 +70,13 @@ TOPICS: tuple[Topic, ...] = (
     Topic(IMAGE, IMAGE_TYPE, True),
     # Ground-truth object poses exist only in simulated worlds (lab, sim), never on a real cell.
     Topic(OBJECTS, POSE_ARRAY_TYPE, False),
+    # The camera's measured object poses, one message per camera frame (``--objects camera``;
+    # the only object poses a real cell records).
+    Topic(OBJECTS_MEASURED, POSE_ARRAY_TYPE, False),
 )
+
+#: the object-pose topics, by the source of their poses (``--objects``)
+OBJECT_TOPICS: dict[str, str] = {"truth": OBJECTS, "camera": OBJECTS_MEASURED}
 
 MSGTYPES: dict[str, str] = {t.name: t.msgtype for t in TOPICS}
 REQUIRED_TOPICS: tuple[str, ...] = tuple(t.name for t in TOPICS if t.required)

@@ -57,7 +57,7 @@ __all__ = [
 FLUSH_INTERVAL_S = 0.05
 
 # Pending item kinds.
-_STATE, _TARGET, _CHUNK, _IMAGE, _OBJECTS = range(5)
+_STATE, _TARGET, _CHUNK, _IMAGE, _OBJECTS, _MEASURED = range(6)
 
 
 def _yield_gil() -> None:
@@ -298,9 +298,11 @@ class EpisodeRecorder:
                 )
         self._put(_IMAGE, t_ns, np.array(rgb, dtype=np.uint8, order="C"), (tp.IMAGE,))
 
-    def record_objects(self, t_s: float, poses: Mapping[str, ArrayLike]) -> None:
-        """Ground-truth ``T_base_object`` per object (lab/sim) -> /s2r/objects, in
-        :attr:`object_names` order."""
+    def record_objects(
+        self, t_s: float, poses: Mapping[str, ArrayLike], *, measured: bool = False
+    ) -> None:
+        """``T_base_object`` per object, in :attr:`object_names` order: the ground truth
+        (lab/sim) -> /s2r/objects, or ``measured`` by the camera -> /s2r/objects/measured."""
         t_ns = stamp_ns(t_s)
         if not self.object_names:
             raise ValueError("object poses: the recorder was created without object_names")
@@ -309,7 +311,10 @@ class EpisodeRecorder:
                 f"object poses: expected keys {sorted(self.object_names)}, got {sorted(poses)}"
             )
         arr = np.stack([_vector(poses[n], 7, f"pose of {n}") for n in self.object_names])
-        self._put(_OBJECTS, t_ns, arr, (tp.OBJECTS,))
+        if measured:
+            self._put(_MEASURED, t_ns, arr, (tp.OBJECTS_MEASURED,))
+        else:
+            self._put(_OBJECTS, t_ns, arr, (tp.OBJECTS,))
 
     # -- internals -----------------------------------------------------------------------------
     def _put(self, kind: int, t_ns: int, payload: Any, topics: tuple[str, ...]) -> None:
@@ -352,6 +357,8 @@ class EpisodeRecorder:
                         writer.write(c[tp.IMAGE], t_ns, enc.image(t_ns, payload))
                     elif kind == _OBJECTS:
                         writer.write(c[tp.OBJECTS], t_ns, enc.objects(t_ns, payload))
+                    elif kind == _MEASURED:
+                        writer.write(c[tp.OBJECTS_MEASURED], t_ns, enc.objects(t_ns, payload))
                     _yield_gil()  # let a waiting sampler have the GIL between messages
                 if stopping:
                     return

@@ -108,6 +108,7 @@ class CameraWorld:
         self.object_names: tuple[str, ...] = inner.object_names
         self._cubes = tuple(c for c in config.scene.cubes if c.name in self.object_names)
         self._last: dict[str, F64] = {}
+        self._track: dict[str, F64] = {}  # measure_frame's: the recorded frames'
         self.missing: tuple[str, ...] = ()
         self._placed = True
         self._initial_truth: dict[str, F64] | None = None
@@ -148,28 +149,41 @@ class CameraWorld:
         return self.inner.object_poses()
 
     def recorded_poses(self) -> dict[str, F64] | None:
-        """What ``/s2r/objects`` records: the ground truth where the world knows it, else the
-        last measured poses (no new frame: cheap inside a motion)."""
-        truth = self.truth_poses()
-        if truth is not None:
-            return truth
-        if any(n not in self._last for n in self.object_names):
+        """What ``/s2r/objects`` records: the ground truth where the world knows it (sim, lab),
+        nothing on a real cell (the camera's go to ``/s2r/objects/measured``,
+        :meth:`measure_frame`)."""
+        return self.truth_poses()
+
+    def measure_frame(self, rgb: np.ndarray) -> dict[str, F64] | None:
+        """What ``/s2r/objects/measured`` records for the camera frame ``rgb``: every cube's
+        measured pose, a cube hidden in it at its last measured pose since the last placement;
+        ``None`` until every cube has been seen. Called on the recorder's frame thread; it
+        keeps its own track (the closed loop's :meth:`object_poses` keeps another)."""
+        z = self.config.scene.cube_size_m / 2
+        for name, s in self.sightings(rgb).items():
+            pose = s.T_base_object(z)
+            if pose is not None:
+                self._track[name] = pose
+        if any(n not in self._track for n in self.object_names):
             return None
-        return {n: self._last[n].copy() for n in self.object_names}
+        return {n: self._track[n].copy() for n in self.object_names}
 
     # --- the inner world's hands ---------------------------------------------------------------
 
     def place_object(self, name: str, T_base_object: F64) -> F64 | None:
         self._placed = True
+        self._track = {}
         return self.inner.place_object(name, T_base_object)
 
     def centre_object(self, name: str, T_base_object: F64) -> F64 | None:
         self._placed = True
+        self._track = {}
         centre = getattr(self.inner, "centre_object", None)
         return (centre or self.inner.place_object)(name, T_base_object)
 
     def move_object(self, name: str, correction_xy_m: F64, message: str) -> F64 | None:
         self._placed = True
+        self._track = {}
         result: F64 | None = self.inner.move_object(name, correction_xy_m, message)  # type: ignore[attr-defined]
         return result
 

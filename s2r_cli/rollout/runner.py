@@ -272,12 +272,27 @@ class EpisodeTape:
 
     def frame(self, t_s: float, image: NDArray[np.uint8] | None = None) -> None:
         """A camera frame stamped ``t_s``: ``image`` if already taken, else captured now and
-        rendered on the worker thread."""
-        if image is not None:
+        rendered on the worker thread. A world measured by the camera (``--objects camera``)
+        also measures the cubes in that frame, on the worker thread, into
+        ``/s2r/objects/measured``."""
+        measure = getattr(self.backend.world, "measure_frame", None)
+
+        def record(rgb: NDArray[np.uint8]) -> None:
+            self.recorder.record_image(t_s, rgb)
+            if callable(measure):
+                poses = measure(rgb)
+                if poses is not None:
+                    self.recorder.record_objects(t_s, poses, measured=True)
+
+        if image is not None and not callable(measure):
             self.recorder.record_image(t_s, image)
             return
+        if image is not None:
+            taken = image
+            self._pending.append(self._pool.submit(lambda: record(taken)))
+            return
         render = self.backend.camera.capture()
-        self._pending.append(self._pool.submit(lambda: self.recorder.record_image(t_s, render())))
+        self._pending.append(self._pool.submit(lambda: record(render())))
 
     def snapshot(
         self,

@@ -1,7 +1,7 @@
 """``fr3``: a real Franka FR3 through franky, a real RGB camera, and a human operator.
 
 Shares the robot path with ``lab`` line for line (:class:`FrankyDriver`); only the camera
-(:class:`OpenCVCamera`), the operator (:class:`HumanOperator`, rich prompts) and the object
+(:class:`OpenCVCamera`, or a recorded bag's frames: ``--camera recorded:BAG``), the operator (:class:`HumanOperator`, rich prompts) and the object
 poses (unknown: ``None``) differ. Construction validates everything and fails with one line
 naming what is missing: the robot's address (within ``connect_timeout_s``), then the camera.
 """
@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from s2r_cli.backends.franky.config import FrankyDriverConfig
 from s2r_cli.backends.franky.driver import FrankyDriver
+from s2r_cli.backends.franky.recorded_camera import RecordedCamera, is_recorded, recorded_camera
 from s2r_cli.config import Config
 from s2r_cli.errors import BackendError, InputError
 from s2r_cli.geometry.arrays import F64
@@ -258,8 +259,14 @@ class FR3Backend:
             FrankyDriverConfig.from_config(cfg, self.host, **overrides), name="fr3"
         )
         try:
-            self.camera = OpenCVCamera(
-                camera_device, cfg.camera.width, cfg.camera.height, cfg.camera.name
+            self.camera: OpenCVCamera | RecordedCamera = (
+                recorded_camera(
+                    str(camera_device), cfg.camera.width, cfg.camera.height, cfg.camera.name
+                )
+                if is_recorded(camera_device)
+                else OpenCVCamera(
+                    camera_device, cfg.camera.width, cfg.camera.height, cfg.camera.name
+                )
             )
         except BaseException:
             self.driver.close()

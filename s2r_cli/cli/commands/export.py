@@ -70,7 +70,7 @@ def export_lerobot(
         typer.Option(
             "--env-state",
             help="Write observation.environment_state: task (one-hot over the four tasks), "
-            "objects (each object's pose, sim/lab only), positions (each object's x y z "
+            "objects (each object's pose: see --objects), positions (each object's x y z "
             "only), or task with one of them: task,objects, task,positions; any of these "
             "with ,time appends the action index since the episode start "
             "(e.g. task,objects,time).",
@@ -80,6 +80,16 @@ def export_lerobot(
     images: Annotated[
         bool, typer.Option("--images/--no-images", help="Write the camera images.")
     ] = True,
+    objects: Annotated[
+        str | None,
+        typer.Option(
+            "--objects",
+            help="A session's object poses for --env-state: truth (/s2r/objects, sim and lab) "
+            "or camera (/s2r/objects/measured, recorded with --objects camera). Default: the "
+            "ground truth where recorded, else the camera's (a real cell).",
+            show_default=False,
+        ),
+    ] = None,
     config: ConfigOpt = None,
     set_: SetOpt = None,
 ) -> None:
@@ -100,6 +110,9 @@ def export_lerobot(
 
       s2r export-lerobot -i experts_img -o datasets/sim_state --repo-id local/sim_state \\
         --env-state task,objects --no-images
+
+      s2r export-lerobot -i runs/lab_camera -o datasets/lab_perceived --repo-id local/lab_p \\
+        --env-state task,objects,time --objects camera --no-images
     """
     cfg = build_config(config, set_)
     request = ExportRequest(
@@ -112,6 +125,7 @@ def export_lerobot(
         image_size=_image_size(image_size),
         env_state=parse_env_state(env_state),
         images=images,
+        objects=objects,
         export=cfg.export,
     )
     with progress_bars() as bars:

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import shlex
 import shutil
@@ -35,6 +34,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from s2r_cli.metrics import wilson_interval
 
 PY = sys.executable
 LEROBOT_TRAIN = str(Path(sys.executable).parent / "lerobot-train")
@@ -449,16 +450,6 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def wilson(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    if n == 0:
-        return (math.nan, math.nan)
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return (max(0.0, c - h), min(1.0, c + h))
-
-
 def write_table(out: Path, order: list[str], worlds: list[str]) -> None:
     rows: list[dict[str, Any]] = []
     for name in order:
@@ -469,7 +460,8 @@ def write_table(out: Path, order: list[str], worlds: list[str]) -> None:
                 continue
             overall = json.loads(f.read_text())["overall"]
             k, n = int(overall["successes"]), int(overall["trials"])
-            row[world] = {"successes": k, "trials": n, "ci95": wilson(k, n)}
+            ci = wilson_interval(k, n)  # s2r's one Wilson interval (95 %)
+            row[world] = {"successes": k, "trials": n, "ci95": (ci.low, ci.high)}
         marker = out / "stages" / f"train_{name.removeprefix('act_').removesuffix('_clip')}.json"
         if marker.is_file():
             row["train_wall_s"] = json.loads(marker.read_text())["wall_s"]

@@ -3,5 +3,6 @@ fps: null
 max_state_staleness_s: 0.05
 max_image_staleness_s: 0.25
 camera_name: null
+image_storage: video
 vcodec: libsvtav1
 image_writer_threads: 4

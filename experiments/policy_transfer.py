@@ -240,6 +240,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--noise", default="0.003,0.006,0.01", help="scripted noise levels (m)")
     p.add_argument("--image-size", default="96x96", help="camera HxW everywhere")
     p.add_argument("--device", default="cpu")
+    p.add_argument(
+        "--image-storage",
+        default="images",
+        help="export-lerobot --image-storage of the vision datasets (images: PNG frames, "
+        "1.11x the samples/s of video here, bench/bench_image_storage.py)",
+    )
     p.add_argument("--offline", action="store_true", help="no ImageNet backbone weights")
     p.add_argument("--state-steps", type=int, default=10000)
     p.add_argument("--vision-steps", type=int, default=1000)
@@ -404,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
                 *cam),
             retries=3,
         )  # fmt: skip
-    vision = ["--env-state", args.vision_env, "--image-size", args.image_size, "--resume"]
+    vision = ["--env-state", args.vision_env, "--image-size", args.image_size,
+              "--image-storage", args.image_storage, "--resume"]  # fmt: skip
     if "vision_lab" in args.rows:
         run.stage(
             "export_lab_vision",

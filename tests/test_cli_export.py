@@ -154,3 +154,34 @@ def test_objects_source_is_checked(expert_set: Path, tmp_path: Path) -> None:
         "simulator's; the camera's are in a session recorded with --objects camera"
     )
     assert not (tmp_path / "out").exists()
+
+
+def test_image_storage_images_writes_png_frames_that_load_exactly(tmp_path: Path) -> None:
+    """``--image-storage images``: LeRobot's ``use_videos=False``; the frames come back as
+    recorded (no video codec in between), and a resume must keep the dataset's storage."""
+    from s2r_cli.experts.expert_set import load_expert_set
+
+    experts = tmp_path / "experts_img"
+    made = run(
+        "generate-experts", "--out", str(experts), "-n", "1", "--tasks", "push_left_red",
+        "--images", *SMALL_CAMERA,
+    )  # fmt: skip
+    assert made.exit_code == 0, made.output
+    out = tmp_path / "datasets" / "png"
+    result = export(experts, out, "local/png", "--image-storage", "images")
+    assert result.exit_code == 0, result.output
+    ds = load_dataset("local/png", out)
+    assert ds.meta.features["observation.images.front"]["dtype"] == "image"
+    assert not list(out.rglob("*.mp4"))
+    es = load_expert_set(experts)
+    ep = es.load(es.episode_ids[0], with_images=True)
+    assert ep.images is not None
+    frame = (ds[5]["observation.images.front"].numpy() * 255).round().astype(np.uint8)
+    np.testing.assert_array_equal(frame.transpose(1, 2, 0), ep.images[5])
+    again = export(experts, out, "local/png", "--resume")
+    assert error_line(again) == (
+        f"error: {out}: features differ: the dataset stores its frames as images, this run "
+        "--image-storage video; pass --image-storage images"
+    )
+    bad = export(experts, tmp_path / "x", "local/x", "--image-storage", "gif")
+    assert error_line(bad) == "error: --image-storage 'gif': expected 'video' or 'images'"

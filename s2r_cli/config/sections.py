@@ -308,6 +308,12 @@ class ExportConfig(_Section):
         pattern=r"^[A-Za-z0-9_]+$",
         description="feature observation.images.<name>; None = camera.name of the source's config",
     )
+    image_storage: Literal["video", "images"] = Field(
+        default="video",
+        description="how camera frames are stored: video (AV1-encoded MP4, LeRobot's default, "
+        "small) or images (PNG frames inside the parquet files, LeRobot's use_videos=False: "
+        "larger, no decoding when training)",
+    )
     vcodec: str = Field(
         default="libsvtav1", description="LeRobot video codec (libsvtav1 is its default)"
     )

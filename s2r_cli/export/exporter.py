@@ -43,6 +43,10 @@ class SkippedEpisode:
     failure: bool = False
 
 
+#: the values of ``export.image_storage`` / ``--image-storage``
+IMAGE_STORAGES: tuple[str, ...] = ("video", "images")
+
+
 @dataclass(frozen=True)
 class ExportRequest:
     """One export: ``source`` (a session folder or an expert set) into the dataset at ``out``.
@@ -53,6 +57,7 @@ class ExportRequest:
     export). ``env_state``: write ``observation.environment_state``; ``images=False``: no
     camera. ``objects``: a session's object poses (``truth``: ``/s2r/objects``, ``camera``:
     ``/s2r/objects/measured``; ``None``: the ground truth where recorded, else the camera's).
+    ``image_storage``: ``video`` or ``images``, over ``export.image_storage``.
     ``export``: the ``export`` config section. Field names are the ``s2r
     export-lerobot`` parameters' (errors name them)."""
 
@@ -66,6 +71,7 @@ class ExportRequest:
     env_state: EnvStateSpec | None = None
     images: bool = True
     objects: str | None = None
+    image_storage: str | None = None
     export: ExportConfig = field(default_factory=ExportConfig)
 
     def __post_init__(self) -> None:
@@ -78,6 +84,10 @@ class ExportRequest:
             raise RequestError(
                 f"{{image_size}} {self.image_size[0]}x{self.image_size[1]}: expected at least "
                 "16 pixels per side"
+            )
+        if self.image_storage not in (None, *IMAGE_STORAGES):
+            raise RequestError(
+                f"{{image_storage}} {self.image_storage!r}: expected {choices(IMAGE_STORAGES)}"
             )
         if self.objects not in (None, *OBJECT_TOPICS):
             raise RequestError(
@@ -122,6 +132,8 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
     loads (rerun with ``resume``)."""
     t0 = time.perf_counter()
     config = request.export
+    if request.image_storage is not None:
+        config = config.model_copy(update={"image_storage": request.image_storage})
     source, out, repo_id = Path(request.source), Path(request.out), request.repo_id
     include_failures, image_size = request.include_failures, request.image_size
     env_state, images = request.env_state, request.images

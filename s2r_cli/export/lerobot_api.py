@@ -71,13 +71,16 @@ def quiet() -> Iterator[None]:
 
 
 def dataset_features(
-    cameras: Mapping[str, tuple[int, int]], env_state_names: tuple[str, ...] = ()
+    cameras: Mapping[str, tuple[int, int]],
+    env_state_names: tuple[str, ...] = (),
+    image_storage: str = "video",
 ) -> dict[str, dict[str, Any]]:
-    """The LeRobot feature spec: one video per camera (``(H, W)``), state, joints, action, and
-    ``observation.environment_state`` when ``env_state_names`` are given."""
+    """The LeRobot feature spec: one video (``image_storage="images"``: image) per camera
+    (``(H, W)``), state, joints, action, and ``observation.environment_state`` when
+    ``env_state_names`` are given."""
     feats: dict[str, dict[str, Any]] = {
         IMAGE_PREFIX + cam: {
-            "dtype": "video",
+            "dtype": "video" if image_storage == "video" else "image",
             "shape": (int(h), int(w), 3),
             "names": ["height", "width", "channels"],
         }

@@ -139,7 +139,11 @@ def _open_existing(
 
 
 def _check_features(
-    sidecar: ExportSidecar, out: Path, env_state: EnvStateSpec | None, images: bool
+    sidecar: ExportSidecar,
+    out: Path,
+    env_state: EnvStateSpec | None,
+    images: bool,
+    image_storage: str = "video",
 ) -> None:
     """Resume / co-training: this run must write the dataset's features."""
     have, want = sidecar.env_state, None if env_state is None else str(env_state)
@@ -155,6 +159,12 @@ def _check_features(
         cams = ", ".join(IMAGE_PREFIX + c for c in sorted(sidecar.cameras)) or "no images"
         flag = "--images" if sidecar.cameras else "--no-images"
         raise ExportError(f"{out}: features differ: the dataset has {cams}; pass {flag}")
+    stored = str(sidecar.config.get("image_storage", "video"))
+    if images and stored != image_storage:
+        raise ExportError(
+            f"{out}: features differ: the dataset stores its frames as {stored}, this run "
+            f"{{image_storage}} {image_storage}; pass {{image_storage}} {stored}"
+        )
 
 
 def _check_episode(ep: ExportEpisode, sidecar: ExportSidecar, images: bool) -> None:
@@ -215,7 +225,7 @@ def write_lerobot(
     with _quiet(), calling_thread_scheduling_kept():
         if resumed:
             ds, sidecar = _open_existing(LeRobotDataset, out, repo_id, config)
-            _check_features(sidecar, out, env_state, images)
+            _check_features(sidecar, out, env_state, images, config.image_storage)
             if source and dict(source) not in [dict(s) for s in sidecar.sources]:
                 sidecar = sidecar.model_copy(update={"sources": (*sidecar.sources, dict(source))})
                 sidecar.save(out)
@@ -311,10 +321,10 @@ def _create(
     ds = LeRobotDataset.create(
         repo_id,
         fps=int(fps),
-        features=dataset_features(cameras, first.env_state_names),
+        features=dataset_features(cameras, first.env_state_names, config.image_storage),
         root=out,
         robot_type=ROBOT_TYPE,
-        use_videos=True,
+        use_videos=config.image_storage == "video",
         image_writer_threads=config.image_writer_threads,
         video_backend="pyav",
         vcodec=config.vcodec,

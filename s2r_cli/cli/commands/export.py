@@ -80,6 +80,15 @@ def export_lerobot(
     images: Annotated[
         bool, typer.Option("--images/--no-images", help="Write the camera images.")
     ] = True,
+    image_storage: Annotated[
+        str | None,
+        typer.Option(
+            "--image-storage",
+            help="video (AV1 MP4: small; LeRobot's default) or images (PNG frames: larger, "
+            "nothing to decode when training). Default: export.image_storage (video).",
+            show_default=False,
+        ),
+    ] = None,
     objects: Annotated[
         str | None,
         typer.Option(
@@ -126,6 +135,7 @@ def export_lerobot(
         env_state=parse_env_state(env_state),
         images=images,
         objects=objects,
+        image_storage=image_storage,
         export=cfg.export,
     )
     with progress_bars() as bars:

@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from s2r_cli.config import checks
 from s2r_cli.config.calibrate import CalibrateConfig
 from s2r_cli.config.perception import PerceptionConfig
+from s2r_cli.config.randomize import RandomizeConfig
 
 Vec3 = tuple[float, float, float]
 
@@ -341,6 +342,7 @@ class Config(_Section):
     export: ExportConfig = ExportConfig()
     perception: PerceptionConfig = PerceptionConfig()
     calibrate: CalibrateConfig = CalibrateConfig()
+    randomize: RandomizeConfig = RandomizeConfig()
 
     @model_validator(mode="after")
     def _check(self) -> Self:

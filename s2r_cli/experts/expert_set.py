@@ -85,6 +85,8 @@ class ManifestEntry:
     file: str
     success: bool
     attempts: int
+    #: the episode's drawn domain randomization (``--randomize``), else ``None``
+    randomization: dict[str, Any] | None = None
 
 
 class ManifestCounts(Record):
@@ -105,6 +107,7 @@ class ManifestFile(IndexFile):
         "images",
         "shard",
         "config",
+        "randomize",
     )
     INDENT: ClassVar[int | None] = 1
 
@@ -117,6 +120,7 @@ class ManifestFile(IndexFile):
     counts: ManifestCounts
     config: dict[str, Any]
     episodes: tuple[ManifestEntry, ...]
+    randomize: tuple[str, ...] = ()
 
     def manifest(self) -> Manifest:
         return Manifest(
@@ -129,6 +133,7 @@ class ManifestFile(IndexFile):
             shard=self.shard,
             complete=self.complete,
             episodes=self.episodes,
+            randomize=self.randomize,
         )
 
 
@@ -143,6 +148,7 @@ class Manifest:
     shard: Shard | None
     complete: bool
     episodes: tuple[ManifestEntry, ...]
+    randomize: tuple[str, ...] = ()
 
     def to_file(self) -> ManifestFile:
         return ManifestFile.build(
@@ -157,6 +163,7 @@ class Manifest:
             counts=ManifestCounts(episodes=len(self.episodes)),
             config=self.config,
             episodes=self.episodes,
+            randomize=self.randomize,
         )
 
     def to_json(self) -> str:

@@ -35,6 +35,13 @@ from s2r_cli.experts.expert_set import (
     episode_specs,
     read_manifest,
 )
+from s2r_cli.experts.randomize import (
+    Randomization,
+    apply_randomization,
+    draw_randomization,
+    parse_randomize,
+    seed_frame_noise,
+)
 from s2r_cli.experts.scripted import ScriptedPusher
 from s2r_cli.geometry.kinematics import FR3Kinematics
 from s2r_cli.parallel import ParallelSpec, prepare, run_unordered
@@ -59,9 +66,10 @@ class EpisodeOutcome:
 class ExpertGenerator:
     """One PyBullet world + executor + expert; generates episodes by spec."""
 
-    def __init__(self, config: Config, images: bool) -> None:
+    def __init__(self, config: Config, images: bool, randomize: tuple[str, ...] = ()) -> None:
         self.config = config
         self.images = images
+        self.randomize = randomize
         self.kin = FR3Kinematics(config.robot.tcp_offset_m, config.robot.tcp_yaw_rad)
         self.executor = Executor(self.kin, config.executor, config.safety)
         self.pusher = ScriptedPusher(config.expert, config.tasks, config.scene)
@@ -73,12 +81,18 @@ class ExpertGenerator:
         self.backend.close()
 
     def attempt(
-        self, spec: EpisodeSpec, rng: np.random.Generator, seed: int, attempt: int
+        self,
+        spec: EpisodeSpec,
+        rng: np.random.Generator,
+        seed: int,
+        attempt: int,
+        draw: Randomization = Randomization(),
     ) -> ExpertEpisode:
         task: Task = spec.task
         cfg = self.config
         init_poses = sample_scene(task, rng, cfg.tasks, cfg.scene)
         self.backend.reset(self.q_ready, init_poses)
+        seed_frame_noise(self.backend, draw, seed, spec.episode_id, attempt)
         driver, world = self.backend.driver, self.backend.world
         state = driver.state()
         T_start, q_start = state.T_base_tcp.copy(), state.q_rad.copy()
@@ -122,6 +136,7 @@ class ExpertGenerator:
                 "attempt": attempt,
                 "reason": verdict.reason,
                 "displacement_m": round(verdict.displacement_m, 6),
+                **({"randomization": draw.to_json()} if self.randomize else {}),
             },
             **arrays,
         )
@@ -129,10 +144,14 @@ class ExpertGenerator:
     def generate(self, spec: EpisodeSpec, seed: int) -> tuple[ExpertEpisode | None, EpisodeOutcome]:
         t_wall = time.perf_counter()
         rng = spec.rng(seed)
+        draw = draw_randomization(
+            self.randomize, self.config.randomize, self.config, seed, spec.episode_id
+        )
+        apply_randomization(self.backend, draw, self.config)
         reason = ""
         for attempt in range(1, self.config.expert.max_attempts + 1):
             try:
-                ep = self.attempt(spec, rng, seed, attempt)
+                ep = self.attempt(spec, rng, seed, attempt, draw)
             except S2RError as exc:  # unreachable/unsafe sample: resample
                 reason = str(exc)
                 continue
@@ -165,10 +184,10 @@ _WORKER_SEED: int | None = None
 EpisodeResult = tuple[ExpertEpisode | None, EpisodeOutcome]
 
 
-def _worker_init(config_json: str, images: bool, seed: int) -> None:
+def _worker_init(config_json: str, images: bool, seed: int, randomize: tuple[str, ...]) -> None:
     global _WORKER, _WORKER_SEED
     _worker_close()
-    _WORKER = ExpertGenerator(Config.model_validate_json(config_json), images)
+    _WORKER = ExpertGenerator(Config.model_validate_json(config_json), images, randomize)
     _WORKER_SEED = seed
 
 
@@ -206,10 +225,15 @@ class GenerateRequest:
     shard: str | Shard | None = None
     ray: str | None = None
     images: bool = False
+    randomize: str | tuple[str, ...] = ()
     resume: bool = False
     overwrite: bool = False
 
     def __post_init__(self) -> None:
+        if isinstance(self.randomize, str):
+            object.__setattr__(self, "randomize", parse_randomize(self.randomize))
+        else:
+            parse_randomize(",".join(self.randomize))
         if self.n_per_task < 1:
             raise RequestError(f"{{n_per_task}} {self.n_per_task}: expected a positive integer")
         if self.resume and self.overwrite:
@@ -225,6 +249,11 @@ class GenerateRequest:
     def task_list(self) -> tuple[Task, ...]:
         assert not isinstance(self.tasks, str)  # parsed in __post_init__
         return self.tasks
+
+    @property
+    def randomize_kinds(self) -> tuple[str, ...]:
+        assert not isinstance(self.randomize, str)  # parsed in __post_init__
+        return self.randomize
 
     @property
     def shard_spec(self) -> Shard | None:
@@ -321,6 +350,7 @@ def generate_expert_set(
         shard=request.shard_spec,
         complete=False,
         episodes=(),
+        randomize=request.randomize_kinds,
     )
     done = _prepare_out(request, base)
     old_entries = {e.episode_id: e for e in (read_manifest(out).episodes if done else ())}
@@ -346,6 +376,7 @@ def generate_expert_set(
                 file=episode_filename(outcome.episode_id),
                 success=True,
                 attempts=outcome.attempts,
+                randomization=(ep.extra or {}).get("randomization"),
             )
         outcomes.append(outcome)
         write_manifest(False)
@@ -360,7 +391,7 @@ def generate_expert_set(
             )
         )
 
-    init_args = (config.model_dump_json(), request.images, seed)
+    init_args = (config.model_dump_json(), request.images, seed, request.randomize_kinds)
     results = run_unordered(engine, _worker_init, init_args, _worker_run, todo)
     try:
         for ep, outcome in results:

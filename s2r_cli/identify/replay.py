@@ -40,7 +40,7 @@ class PhysicsReplayer:
     def __init__(self, config: Config) -> None:
         self.config = config
         self.backend = SimBackend(sim_params_from_config(config))
-        self._sim = self.backend._sim
+        self._sim = self.backend.client
         self.dt_s = self.backend.params.time_step_s
         self._phys: SimPhysicsConfig | None = None
 

@@ -60,6 +60,12 @@ class SimBackend:
             self._sim.disconnect()
             raise
 
+    @property
+    def client(self) -> SimClient:
+        """The PyBullet client, for what changes the world itself (identify's physics, domain
+        randomization)."""
+        return self._sim
+
     def reset(
         self,
         initial_q_rad: F64 | None = None,

@@ -44,6 +44,16 @@ def generate_experts(
     images: Annotated[
         bool, typer.Option("--images", help="Also store the sim camera image at every action.")
     ] = False,
+    randomize: Annotated[
+        str | None,
+        typer.Option(
+            "--randomize",
+            help="Domain randomization per episode: physics (cube mass, frictions), visual "
+            "(light, colours, camera pose, pixel noise), or physics,visual; ranges in the "
+            "randomize config section, drawn values in the manifest.",
+            show_default=False,
+        ),
+    ] = None,
     resume: Annotated[bool, resume_option("Continue an interrupted set in --out.")] = False,
     overwrite: Annotated[bool, overwrite_option("Replace the expert set in --out.")] = False,
     config: ConfigOpt = None,
@@ -62,6 +72,8 @@ def generate_experts(
 
       s2r generate-experts -n 50 --shard 3/8 --out experts/shard_3   # one job of a SLURM array
 
+      s2r generate-experts -n 100 --images --randomize physics,visual --out experts_dr
+
       s2r generate-experts -n 500 --images --ray auto --out experts   # on a node of a Ray cluster
 
       s2r generate-experts -n 500 --ray 10.0.0.5:6379 --out experts   # the Ray head's HOST:PORT
@@ -76,6 +88,7 @@ def generate_experts(
         shard=shard,
         ray=ray,
         images=images,
+        randomize=randomize or (),
         resume=resume,
         overwrite=overwrite,
     )

@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from lab_clock import lockstep
 from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from typer.testing import CliRunner
@@ -35,10 +36,12 @@ def error_line(result) -> str:  # type: ignore[no-untyped-def]
 
 @pytest.fixture(scope="module")
 def lab_session(expert_set_two, tmp_path_factory) -> Path:
-    """Two push_left_red episodes (ids 0, 1) replayed on the embedded lab; an episode the lab
-    aborted for real time is redone (--resume), as a user would."""
+    """Two push_left_red episodes (ids 0, 1) replayed on the embedded lab, on its own clock
+    (the engine is called directly, so conftest's CLI lockstep does not reach it: on the wall
+    clock a loaded machine aborted both for real time); an episode still aborted is redone
+    (--resume), as a user would."""
     out = tmp_path_factory.mktemp("identify_lab") / "lab"
-    cfg = Config.model_validate({"camera": {"width": 64, "height": 64}})
+    cfg = lockstep(Config.model_validate({"camera": {"width": 64, "height": 64}}))
     for attempt in range(3):
         replay_session(
             ReplayRequest(expert_set_two, out, "lab", cfg, episodes="0,1", resume=attempt > 0)

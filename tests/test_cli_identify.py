@@ -52,7 +52,7 @@ def lab_session(expert_set_two, tmp_path_factory) -> Path:
 
 
 def strip_objects(session: Path, dest: Path) -> Path:
-    """A copy of ``session`` whose bags have no /s2r/objects (as on a real cell)."""
+    """A copy of ``session`` whose bags have no object poses (a real cell without the camera's)."""
     shutil.copytree(session, dest)
     for bag in (dest / "bags").iterdir():
         tmp = bag.with_name(bag.name + ".new")
@@ -62,7 +62,7 @@ def strip_objects(session: Path, dest: Path) -> Path:
             conns = {
                 c.topic: writer.add_connection(c.topic, c.msgtype, typestore=typestore())
                 for c in reader.connections
-                if c.topic != tp.OBJECTS
+                if c.topic not in tp.OBJECT_TOPICS.values()
             }
             keep = [c for c in reader.connections if c.topic in conns]
             for conn, t, raw in reader.messages(connections=keep):
@@ -123,7 +123,7 @@ def test_identify_refuses_a_session_without_object_poses(expert_set_two, lab_ses
         )
     )
     assert "no episode can be used: episode 0: " in line
-    assert "no object poses (/s2r/objects)" in line
+    assert f"no object poses ({tp.OBJECTS} or {tp.OBJECTS_MEASURED})" in line
     assert "identification compares simulated with measured cube motion" in line
     assert not (tmp_path / "f").exists()
 

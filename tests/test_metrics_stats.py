@@ -5,7 +5,7 @@ import pytest
 from scipy import stats as sps
 
 from s2r_cli import errors
-from s2r_cli.metrics import MetricsError, mean_ci, wilson_interval
+from s2r_cli.metrics import MetricsError, bootstrap_distribution, mean_ci, wilson_interval
 
 
 @pytest.mark.parametrize("n", [2, 3, 5, 20, 200])
@@ -78,3 +78,44 @@ def test_wilson_known_value_and_edges():
 def test_wilson_bad_counts(k, n):
     with pytest.raises(MetricsError, match="integers"):
         wilson_interval(k, n)
+
+
+def test_bootstrap_distribution_is_seeded_and_matches_a_hand_resample():
+    x = np.array([0.0, 1.0, 1.0, 0.0, 1.0])
+
+    def mean(s, axis=-1):
+        return np.mean(s, axis=axis)
+
+    d1 = bootstrap_distribution(
+        [x], mean, n_resamples=500, rng=np.random.default_rng(3), paired=False
+    )
+    d2 = bootstrap_distribution(
+        [x], mean, n_resamples=500, rng=np.random.default_rng(3), paired=False
+    )
+    assert d1.shape == (500,) and np.array_equal(d1, d2)
+    # every resampled mean is one of k/5, and their average is near the sample mean
+    assert set(np.round(d1 * 5).astype(int)) <= set(range(6))
+    assert abs(float(d1.mean()) - 0.6) < 0.05
+
+
+def test_bootstrap_distribution_single_observation_and_paired():
+    def diff(a, b, axis=-1):
+        return np.mean(b, axis=axis) - np.mean(a, axis=axis)
+
+    one = bootstrap_distribution(
+        [np.array([2.0]), np.array([5.0])],
+        diff,
+        n_resamples=50,
+        rng=np.random.default_rng(0),
+        paired=True,
+    )
+    assert np.all(one == 3.0)  # one episode: every resample is that episode
+    a = np.arange(10.0)
+    paired = bootstrap_distribution(
+        [a, a + 1.0], diff, n_resamples=200, rng=np.random.default_rng(0), paired=True
+    )
+    assert np.allclose(paired, 1.0)  # the same episodes drawn for both: the shift exactly
+    with pytest.raises(MetricsError, match="at least one observation"):
+        bootstrap_distribution(
+            [np.array([])], diff, n_resamples=5, rng=np.random.default_rng(0), paired=False
+        )

@@ -11,8 +11,9 @@ Policies in Simulation*, 2024):
 ``S``: sim success rates, ``R``: real (lab) success rates; a violation weighs by how far apart the
 two policies really are, so swapping two policies of equal real skill costs nothing. Pearson
 follows SIMPLER's convention: two vectors equal after centring (constant ones included) give 1;
-otherwise a constant vector gives NaN. Both come with percentile bootstrap intervals: the trials
-of every (policy, world) are resampled with replacement, seeded, B times.
+otherwise a constant vector gives NaN. Both come with percentile bootstrap intervals
+(``scipy.stats.bootstrap``, unpaired: the trials of every (policy, world) are resampled with
+replacement on their own, seeded, B times; resamples whose statistic is undefined are dropped).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from numpy.typing import ArrayLike
 
 from s2r_cli.errors import InputError
 from s2r_cli.geometry.arrays import F64
+from s2r_cli.metrics import bootstrap_distribution
 
 
 def pearson(sim: ArrayLike, real: ArrayLike) -> float:
@@ -113,16 +115,21 @@ def ranking_agreement(
         raise InputError(f"bootstrap: n_boot {n_boot} >= 1 and 0 < confidence {confidence} < 1")
     sim = np.array([p.sim_rate for p in policies])
     real = np.array([p.real_rate for p in policies])
-    rng = np.random.default_rng(seed)
-    boot_s = np.empty((n_boot, len(policies)))
-    boot_r = np.empty((n_boot, len(policies)))
-    for j, p in enumerate(policies):  # resample each (policy, world)'s trials
-        for boot, trials in ((boot_s, p.sim), (boot_r, p.real)):
-            t = np.asarray(trials, dtype=np.float64)
-            idx = rng.integers(0, len(t), size=(n_boot, len(t)))
-            boot[:, j] = t[idx].mean(axis=1)
-    r_samples = np.array([pearson(boot_s[b], boot_r[b]) for b in range(n_boot)])
-    m_samples = np.array([mmrv(boot_s[b], boot_r[b]) for b in range(n_boot)])
+    samples = [np.asarray(t, dtype=np.float64) for p in policies for t in (p.sim, p.real)]
+
+    def rates(resampled: Sequence[F64], axis: int) -> tuple[F64, F64]:
+        means = np.stack([np.mean(t, axis=axis) for t in resampled], axis=-1)  # (..., 2P)
+        return means[..., 0::2], means[..., 1::2]
+
+    def both(*resampled: F64, axis: int = -1) -> F64:
+        s, r = rates(resampled, axis)
+        s2, r2 = np.atleast_2d(s), np.atleast_2d(r)
+        out = np.array([[pearson(a, b), mmrv(a, b)] for a, b in zip(s2, r2, strict=True)])
+        return out.T if s.ndim > 1 else out[0]
+
+    r_samples, m_samples = bootstrap_distribution(
+        samples, both, n_resamples=n_boot, rng=np.random.default_rng(seed), paired=False
+    )
     return RankingAgreement(
         policies=tuple(policies),
         pearson=_interval(pearson(sim, real), r_samples, confidence),

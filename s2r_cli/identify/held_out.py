@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from s2r_cli.identify.objective import EpisodeError
+from s2r_cli.metrics import bootstrap_distribution
 
 #: bootstrap resamples of the held-out episodes
 N_BOOTSTRAP = 2000
@@ -34,10 +35,15 @@ def compare(before: Sequence[float], after: Sequence[float], seed: int) -> Compa
     b, a = np.asarray(before, dtype=np.float64), np.asarray(after, dtype=np.float64)
     if len(b) == 0:
         return None
-    rng = np.random.default_rng([seed, 7])
-    idx = rng.integers(0, len(b), size=(N_BOOTSTRAP, len(b)))
-    mb, ma = b[idx].mean(axis=1), a[idx].mean(axis=1)
-    ratio = ma / np.maximum(mb, 1e-12)
+
+    def means(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+        mx, my = x.mean(axis=axis), y.mean(axis=axis)
+        return np.stack([mx, my, my / np.maximum(mx, 1e-12)])
+
+    # paired: the same episodes drawn for before and after
+    mb, ma, ratio = bootstrap_distribution(
+        (b, a), means, n_resamples=N_BOOTSTRAP, rng=np.random.default_rng([seed, 7]), paired=True
+    )
 
     def ci(x: np.ndarray) -> tuple[float, float]:
         lo, hi = np.percentile(x, [2.5, 97.5])

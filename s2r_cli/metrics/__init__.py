@@ -16,7 +16,13 @@ from s2r_cli.metrics.deviation import (
 from s2r_cli.metrics.frechet import discrete_frechet
 from s2r_cli.metrics.phases import PHASES, Phase, PhaseSplit, split_by_z
 from s2r_cli.metrics.resample import arc_length, resample_by_arc_length
-from s2r_cli.metrics.stats import MeanCI, Proportion, mean_ci, wilson_interval
+from s2r_cli.metrics.stats import (
+    MeanCI,
+    Proportion,
+    bootstrap_distribution,
+    mean_ci,
+    wilson_interval,
+)
 
 __all__ = [
     "PHASES",
@@ -27,6 +33,7 @@ __all__ = [
     "Projection",
     "Proportion",
     "arc_length",
+    "bootstrap_distribution",
     "directed_mean_deviation",
     "discrete_frechet",
     "mean_ci",

@@ -1,4 +1,4 @@
-"""Statistics over episodes: mean ± t-interval, success rate with a Wilson interval.
+"""Statistics over episodes: mean ± t-interval, success rate with a Wilson interval, bootstrap.
 
 N is small (tens to 200 episodes, 5 per task in an evaluation), so the mean's interval uses
 Student's t, not the normal approximation, and a proportion uses Wilson's score interval, which
@@ -10,7 +10,8 @@ Nothing here returns NaN.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+import warnings
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -135,3 +136,43 @@ def wilson_interval(successes: int, n: int, confidence: float = DEFAULT_CONFIDEN
     low = 0.0 if k == 0 else max(0.0, centre - half)
     high = 1.0 if k == m else min(1.0, centre + half)
     return Proportion(k, m, c, p, low, high)
+
+
+def bootstrap_distribution(
+    samples: Sequence[np.ndarray],
+    statistic: Callable[..., np.ndarray],
+    *,
+    n_resamples: int,
+    rng: np.random.Generator,
+    paired: bool,
+) -> np.ndarray:
+    """The bootstrap distribution of ``statistic`` over ``samples`` (``scipy.stats.bootstrap``).
+
+    ``statistic(*resampled, axis=-1)`` is vectorized and returns an array of shape ``(k, ...)``
+    (or ``(...)``); the result has shape ``(k, n_resamples)``. ``paired``: the same indices are
+    drawn for every sample (equal lengths). Callers take their own percentile intervals from the
+    distribution (dropping resamples whose statistic is undefined), so scipy's interval and its
+    warning about degenerate distributions (a constant error, a 0 % policy) are not used.
+
+    A sample of one observation resamples to itself; scipy refuses those, and ``[x, x]`` is the
+    same distribution, so such a sample is given twice.
+    """
+    from scipy.stats import DegenerateDataWarning, bootstrap
+
+    data = [np.asarray(s, dtype=np.float64) for s in samples]
+    if any(len(s) == 0 for s in data):
+        raise MetricsError("bootstrap_distribution: every sample needs at least one observation")
+    data = [np.repeat(s, 2) if len(s) == 1 else s for s in data]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        warnings.simplefilter("ignore", RuntimeWarning)  # undefined statistics (NaN) included
+        result = bootstrap(
+            data,
+            statistic,
+            n_resamples=n_resamples,
+            paired=paired,
+            vectorized=True,
+            method="percentile",
+            random_state=rng,
+        )
+    return np.asarray(result.bootstrap_distribution)

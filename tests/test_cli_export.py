@@ -185,3 +185,55 @@ def test_image_storage_images_writes_png_frames_that_load_exactly(tmp_path: Path
     )
     bad = export(experts, tmp_path / "x", "local/x", "--image-storage", "gif")
     assert error_line(bad) == "error: --image-storage 'gif': expected 'video' or 'images'"
+
+
+def test_crop_is_applied_before_the_resize_and_stored_with_the_dataset(tmp_path: Path) -> None:
+    """``--crop``: every frame is cropped, then resized; the framing is in the sidecar (what
+    ``lerobot:DIR`` reads back), and a resume or a stateless export must agree with it."""
+    import json
+
+    import cv2
+
+    from s2r_cli.config import Config
+    from s2r_cli.policy.framing import workspace_crop
+
+    experts = tmp_path / "experts_img"
+    made = run(
+        "generate-experts", "--out", str(experts), "-n", "1", "--tasks", "push_left_red",
+        "--images", *SMALL_CAMERA,
+    )  # fmt: skip
+    assert made.exit_code == 0, made.output
+    out = tmp_path / "datasets" / "crop"
+    result = export(
+        experts, out, "local/crop", "--crop", "workspace", "--image-size", "16x48",
+        "--image-storage", "images",
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    es = load_expert_set(experts)
+    framing = workspace_crop(es.config)  # the expert set's own camera (64x64)
+    assert framing == workspace_crop(Config())  # fractions: the same at 256x256
+    sidecar = json.loads((out / "s2r_export.json").read_text())
+    assert sidecar["framing"] == framing.to_json()
+    ds = load_dataset("local/crop", out)
+    assert tuple(ds.meta.features["observation.images.front"]["shape"]) == (16, 48, 3)
+    ep = es.load(es.episode_ids[0], with_images=True)
+    assert ep.images is not None
+    x0, y0, x1, y1 = framing.box_px(64, 64)
+    want = cv2.resize(ep.images[5][y0:y1, x0:x1], (48, 16), interpolation=cv2.INTER_AREA)
+    frame = (ds[5]["observation.images.front"].numpy() * 255).round().astype(np.uint8)
+    np.testing.assert_array_equal(frame.transpose(1, 2, 0), want)
+    again = export(experts, out, "local/crop", "--resume", "--image-storage", "images")
+    crop = ",".join(f"{v:g}" for v in framing.crop or ())
+    assert error_line(again) == (
+        f"error: {out}: features differ: the dataset's images are {framing}, this run's full "
+        f"frame; pass --crop {crop}"
+    )
+    stateless = export(experts, tmp_path / "s", "local/s", "--crop", "workspace", "--no-images")
+    assert error_line(stateless) == (
+        "error: --crop workspace: there are no images to crop (--no-images)"
+    )
+    bad = export(experts, tmp_path / "b", "local/b", "--crop", "0.5,0,0.2,1")
+    assert error_line(bad) == (
+        "error: crop 0.5,0,0.2,1: expected fractions of the image 0 <= left < right <= 1 and "
+        "0 <= top < bottom <= 1"
+    )

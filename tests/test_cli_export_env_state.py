@@ -149,7 +149,7 @@ def test_state_quaternion_is_continuous_around_the_tcp_pointing_down() -> None:
 def test_objects_need_recorded_object_poses() -> None:
     with pytest.raises(
         RequestError,
-        match=r"bag_x: env_state objects needs recorded object poses \(/s2r/objects\)",
+        match=r"bag_x: env_state objects needs recorded object poses \(/s2r/objects or /s2r/objects/measured\)",
     ):
         _env_state(EnvStateSpec(False, True), "bag_x", "push_left_red", (), None, 3)
     rows, names = _env_state(EnvStateSpec(True, False), "bag_x", "push_left_blue", (), None, 3)

@@ -12,6 +12,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from s2r_cli.errors import RequestError, choices
 from s2r_cli.export.config import ExportConfig
@@ -25,6 +26,7 @@ from s2r_cli.export.lerobot_writer import (
 from s2r_cli.export.sidecar import SIDECAR_NAME
 from s2r_cli.export.sources import SourceEpisode, open_source
 from s2r_cli.policy.env_state import EnvStateSpec
+from s2r_cli.policy.framing import FULL_FRAME, Framing, workspace_crop
 from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.recording.topics import OBJECT_TOPICS
 from s2r_cli.storage.out_dir import OutMode, claim_out
@@ -57,7 +59,10 @@ class ExportRequest:
     export). ``env_state``: write ``observation.environment_state``; ``images=False``: no
     camera. ``objects``: a session's object poses (``truth``: ``/s2r/objects``, ``camera``:
     ``/s2r/objects/measured``; ``None``: the ground truth where recorded, else the camera's).
-    ``image_storage``: ``video`` or ``images``, over ``export.image_storage``.
+    ``image_storage``: ``video`` or ``images``, over ``export.image_storage``. ``framing``:
+    the crop of every image before its resize, stored with the dataset for ``lerobot:DIR``
+    (:mod:`s2r_cli.policy.framing`); ``workspace``: the one that frames the cubes' workspace
+    through the camera the source was recorded with.
     ``export``: the ``export`` config section. Field names are the ``s2r
     export-lerobot`` parameters' (errors name them)."""
 
@@ -72,6 +77,7 @@ class ExportRequest:
     images: bool = True
     objects: str | None = None
     image_storage: str | None = None
+    framing: Framing | Literal["workspace"] = FULL_FRAME
     export: ExportConfig = field(default_factory=ExportConfig)
 
     def __post_init__(self) -> None:
@@ -88,6 +94,10 @@ class ExportRequest:
         if self.image_storage not in (None, *IMAGE_STORAGES):
             raise RequestError(
                 f"{{image_storage}} {self.image_storage!r}: expected {choices(IMAGE_STORAGES)}"
+            )
+        if self.framing != FULL_FRAME and not self.images:
+            raise RequestError(
+                f"{{crop}} {self.framing}: there are no images to crop (--no-images)"
             )
         if self.objects not in (None, *OBJECT_TOPICS):
             raise RequestError(
@@ -150,6 +160,9 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
         out.rmdir()  # empty (or emptied by overwrite): LeRobot creates the dataset folder
     require_lerobot()  # fail before reading anything
     src = open_source(source, config, env_state, images, request.objects)
+    framing = (
+        workspace_crop(src.recorded_config()) if request.framing == "workspace" else request.framing
+    )
     entries = src.episodes()
     skipped: list[SkippedEpisode] = []
     todo: list[SourceEpisode] = []
@@ -212,6 +225,7 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
         on_episode=on_episode,
         env_state=env_state,
         images=images,
+        framing=framing,
     )
     frames = sum(w.frames for w in result.written)
     return ExportSummary(

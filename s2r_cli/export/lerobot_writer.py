@@ -43,6 +43,7 @@ from s2r_cli.export.lerobot_api import (
 from s2r_cli.export.lerobot_api import quiet as _quiet  # the name bench/bench_export.py uses
 from s2r_cli.export.sidecar import SIDECAR_NAME, ExportSidecar
 from s2r_cli.policy.env_state import EnvStateSpec
+from s2r_cli.policy.framing import FULL_FRAME, Framing
 from s2r_cli.scheduling import calling_thread_scheduling_kept
 
 __all__ = [
@@ -144,6 +145,7 @@ def _check_features(
     env_state: EnvStateSpec | None,
     images: bool,
     image_storage: str = "video",
+    framing: Framing = FULL_FRAME,
 ) -> None:
     """Resume / co-training: this run must write the dataset's features."""
     have, want = sidecar.env_state, None if env_state is None else str(env_state)
@@ -164,6 +166,15 @@ def _check_features(
         raise ExportError(
             f"{out}: features differ: the dataset stores its frames as {stored}, this run "
             f"{{image_storage}} {image_storage}; pass {{image_storage}} {stored}"
+        )
+    have_framing = Framing.from_json(sidecar.framing, str(out / SIDECAR_NAME))
+    if images and have_framing != framing:
+        crop = (
+            "none" if have_framing.crop is None else ",".join(f"{v:g}" for v in have_framing.crop)
+        )
+        raise ExportError(
+            f"{out}: features differ: the dataset's images are {have_framing}, this run's "
+            f"{framing}; pass {{crop}} {crop}"
         )
 
 
@@ -196,6 +207,7 @@ def write_lerobot(
     on_episode: Callable[[WrittenEpisode], None] | None = None,
     env_state: EnvStateSpec | None = None,
     images: bool = True,
+    framing: Framing = FULL_FRAME,
 ) -> WriteResult:
     """Write ``episodes`` to the LeRobot dataset at ``out``; see the module docstring.
 
@@ -204,7 +216,8 @@ def write_lerobot(
     fps = ``config.fps`` or the first episode's action rate, rounded. Episodes whose
     ``source_id`` is already exported are skipped. Without ``resume`` ``out`` must not exist.
     ``env_state``: the ``observation.environment_state`` the episodes carry (recorded in the
-    sidecar); ``images=False`` writes no camera feature. Resuming, possibly from another source
+    sidecar); ``images=False`` writes no camera feature; ``framing``: the crop of every image,
+    before its resize (recorded in the sidecar for ``lerobot:DIR``). Resuming, possibly from another source
     (co-training: an expert set and a session in one dataset), both must match the dataset's.
     """
     config = config or ExportConfig()
@@ -225,7 +238,7 @@ def write_lerobot(
     with _quiet(), calling_thread_scheduling_kept():
         if resumed:
             ds, sidecar = _open_existing(LeRobotDataset, out, repo_id, config)
-            _check_features(sidecar, out, env_state, images, config.image_storage)
+            _check_features(sidecar, out, env_state, images, config.image_storage, framing)
             if source and dict(source) not in [dict(s) for s in sidecar.sources]:
                 sidecar = sidecar.model_copy(update={"sources": (*sidecar.sources, dict(source))})
                 sidecar.save(out)
@@ -245,11 +258,12 @@ def write_lerobot(
                         source,
                         images,
                         env_state,
+                        framing,
                     )
                     created = True
                 assert sidecar is not None
                 _check_episode(ep, sidecar, images)
-                frames = episode_images(ep, sidecar, hw_request) if images else {}
+                frames = episode_images(ep, sidecar, hw_request, framing) if images else {}
                 index = int(ds.meta.total_episodes)
                 entry = WrittenEpisode(
                     episode_index=index,
@@ -292,6 +306,10 @@ def write_lerobot(
     )
 
 
+def _hw(images: Any) -> tuple[int, int]:
+    return int(images.shape[1]), int(images.shape[2])
+
+
 def _create(
     LeRobotDataset: Any,
     out: Path,
@@ -302,6 +320,7 @@ def _create(
     source: Mapping[str, Any] | None,
     images: bool,
     env_state: EnvStateSpec | None,
+    framing: Framing,
 ) -> tuple[Any, ExportSidecar]:
     fps = config.fps
     if fps is None:
@@ -313,7 +332,7 @@ def _create(
             )
         fps = max(1, round(rate))
     cameras = {
-        cam: hw_request or (int(img.shape[1]), int(img.shape[2]))
+        cam: hw_request or _hw(framing.apply(img[:1]))
         for cam, img in first.images.items()
         if images
     }
@@ -337,6 +356,7 @@ def _create(
         config=config.model_dump(mode="json"),
         env_state=None if env_state is None else str(env_state),
         env_state_names=first.env_state_names,
+        framing=framing.to_json() if images else FULL_FRAME.to_json(),
         sources=(dict(source),) if source else (),
     )
     sidecar.save(out)

@@ -41,6 +41,9 @@ class ExportSidecar(IndexFile):
     #: ``<object>.<field>``, ``time.action_index``).
     env_state: str | None = None
     env_state_names: tuple[str, ...] = ()
+    #: the images' crop (:class:`~s2r_cli.policy.framing.Framing`'s JSON form), which
+    #: ``lerobot:DIR`` applies at inference; ``{"crop": null}``: full frames
+    framing: dict[str, Any] = Field(default_factory=lambda: {"crop": None})
     #: Every source appended to the dataset, in order (``source`` is the first).
     sources: tuple[dict[str, Any], ...] = ()
     #: ``WrittenEpisode`` fields of each exported episode, in dataset order.

@@ -20,7 +20,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 import yaml
@@ -32,6 +32,9 @@ from s2r_cli.export.episode import ExportEpisode
 from s2r_cli.policy.env_state import EnvStateSpec, state_rows
 from s2r_cli.recording import topics as tp
 from s2r_cli.storage.session import INDEX_NAME as SESSION_INDEX
+
+if TYPE_CHECKING:
+    from s2r_cli.config import Config
 
 DEFAULT_CAMERA = "front"
 
@@ -64,6 +67,10 @@ class Source(Protocol):
     def load(self, entry: SourceEpisode) -> ExportEpisode: ...
 
     def describe(self) -> dict[str, Any]: ...
+
+    def recorded_config(self) -> Config:
+        """The configuration the source was recorded under (its camera frames the images)."""
+        ...
 
 
 def open_source(
@@ -181,6 +188,7 @@ class SessionSource:
         rule = EpisodeRule.of_session(session)
         self.session_kind = session.info.kind
         self.camera = _camera_name(config, session.info.config)
+        self._recorded = dict(session.info.config)
         self._entries: list[SourceEpisode] = []
         self._instructions: dict[str, str] = {}
         self._tasks: dict[str, str] = {}
@@ -216,6 +224,11 @@ class SessionSource:
 
     def episodes(self) -> list[SourceEpisode]:
         return list(self._entries)
+
+    def recorded_config(self) -> Config:
+        from s2r_cli.config import config_from_dict
+
+        return config_from_dict(self._recorded, f"{self.path / SESSION_INDEX}: config")
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -327,6 +340,9 @@ class ExpertSetSource:
                 )
             )
         return out
+
+    def recorded_config(self) -> Config:
+        return self.expert_set.config
 
     def describe(self) -> dict[str, Any]:
         return {"kind": self.kind, "path": str(self.path.resolve()), "seed": self.expert_set.seed}

@@ -15,8 +15,9 @@ Observation mapping: a visual feature ``observation.images.<name>`` is fed from
 ``observation/images/<name>`` if the request has it, and the policy's only visual feature (or
 ``observation.image``) from the main camera ``observation/image``; ``observation.state`` (8,)
 from ``observation/state`` (its quaternion in the export's hemisphere: ``state_rows``) and ``observation.joints`` (7,) from ``observation/joints`` (the
-features ``s2r export-lerobot`` writes). Images of another size than the policy's are resized
-(bilinear). ``observation.environment_state`` (ENV) is filled as ``s2r export-lerobot
+features ``s2r export-lerobot`` writes). Each camera image is first cropped by the framing the
+training dataset was exported with (``export-lerobot --crop``: :mod:`s2r_cli.policy.framing`),
+then, if of another size than the policy's, resized (bilinear). ``observation.environment_state`` (ENV) is filled as ``s2r export-lerobot
 --env-state`` writes it (:mod:`s2r_cli.policy.env_state`): its size tells the layout (task 4,
 objects 7 per object of ``scene.cubes``, ..., ``time`` 1), the task comes from the episode
 context (or the prompt), the object poses from ``observation/object_poses/<name>`` (sim, lab),
@@ -50,6 +51,7 @@ from s2r_cli.policy.env_state import (
     spec_for_size,
     state_rows,
 )
+from s2r_cli.policy.framing import FULL_FRAME, framing_of_checkpoint
 
 log = logging.getLogger(__name__)
 
@@ -241,6 +243,10 @@ class LeRobotPolicy:
             k: STATE_INPUTS[k][0] for k in cfg.input_features if k in STATE_INPUTS
         }
         self._warned_resize: set[str] = set()
+        self._framing, framing_from = (
+            framing_of_checkpoint(folder) if self._visual else (FULL_FRAME, "no camera input")
+        )
+        log.info("lerobot policy: images framed as %s (%s)", self._framing, framing_from)
         self._metadata = {
             "policy": f"lerobot:{self._type}",
             "checkpoint": str(folder),
@@ -248,6 +254,7 @@ class LeRobotPolicy:
             "chunk_size": _chunk_size(config),
             "device": str(cfg.device),
             "env_state": None if self._env is None else str(self._env),
+            "framing": str(self._framing),
         }
 
     @property
@@ -280,8 +287,8 @@ class LeRobotPolicy:
         frame: dict[str, Any] = {}
         for key in self._visual:
             frame[key] = np.array(
-                self._camera_for(key, obs), dtype=np.uint8, copy=True
-            )  # writable for torch
+                self._framing.apply(self._camera_for(key, obs)), dtype=np.uint8, copy=True
+            )  # cropped as the training images were; writable for torch
         for key, request_key in self._state_inputs.items():
             value = np.asarray(obs[request_key], dtype=np.float64)
             if key == "observation.state":  # the export's quaternion hemisphere

@@ -22,6 +22,7 @@ from s2r_cli.errors import RequestError
 from s2r_cli.export import ExportRequest, ExportSummary
 from s2r_cli.export import export_lerobot as run_export
 from s2r_cli.policy.env_state import parse_env_state
+from s2r_cli.policy.framing import parse_crop
 
 
 def _image_size(spec: str | None) -> tuple[int, int] | None:
@@ -63,7 +64,21 @@ def export_lerobot(
     ] = False,
     image_size: Annotated[
         str | None,
-        typer.Option(help="Output image size HxW (default: as recorded).", show_default=False),
+        typer.Option(
+            help="Output image size HxW (default: as recorded, or as cropped).",
+            show_default=False,
+        ),
+    ] = None,
+    crop: Annotated[
+        str | None,
+        typer.Option(
+            "--crop",
+            help="Crop every image before --image-size: workspace (where the cubes are pushed, "
+            "projected through the camera config, squared) or L,T,R,B fractions of the image. "
+            "Stored with the dataset; lerobot:DIR crops the camera image the same way. "
+            "Default: the full frame.",
+            show_default=False,
+        ),
     ] = None,
     env_state: Annotated[
         str | None,
@@ -117,6 +132,9 @@ def export_lerobot(
 
       s2r export-lerobot -i experts_img -o datasets/sim --repo-id local/sim --image-size 224x224
 
+      s2r export-lerobot -i runs/lab_01 -o datasets/lab_crop --repo-id local/lab_crop \\
+        --crop workspace --image-size 96x96 --env-state task,time --image-storage images
+
       s2r export-lerobot -i experts_img -o datasets/sim_state --repo-id local/sim_state \\
         --env-state task,objects --no-images
 
@@ -136,6 +154,7 @@ def export_lerobot(
         images=images,
         objects=objects,
         image_storage=image_storage,
+        framing=parse_crop(crop),
         export=cfg.export,
     )
     with progress_bars() as bars:

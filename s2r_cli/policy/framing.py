@@ -1,0 +1,210 @@
+"""The policy image's framing: one crop of the camera image, shared by the export and ``lerobot:DIR``.
+
+On the default camera the table fills under half of the frame and a cube is about 10 px wide
+at 256x256, 4 px at 96x96. A policy image can instead be a crop of the region where the cubes
+are pushed, resized to the policy's size afterwards. The crop is one definition:
+
+* ``s2r export-lerobot --crop`` crops every recorded frame before it is resized and stored, and
+  writes the definition into the dataset's sidecar (``s2r_export.json``, key ``framing``);
+* ``lerobot:DIR`` reads it back at inference, from ``DIR/s2r_framing.json`` if present, else from
+  the sidecar of the dataset the checkpoint was trained on (``DIR/train_config.json``'s
+  ``dataset.root``, which ``lerobot-train`` writes into every checkpoint), and crops the camera
+  image the same way before its own resize.
+
+The box is in fractions of the image (``left, top, right, bottom``, 0..1, ``left < right``,
+``top < bottom``), so one framing fits a camera recorded at 256x256 and at 96x96. Its pixel
+bounds are ``round(fraction * size)``, the same function on both sides. ``--crop workspace``
+derives the box from the configuration: the tasks' sampling region widened by the push
+distance and a cube on every side (the stand-off lies inside: the finger starts behind the cube
+on the side it pushes towards the region), projected through ``camera`` (pinhole, vertical field
+of view, square pixels), padded by :data:`WORKSPACE_PAD`. The box keeps the workspace's aspect;
+export it at a size of the same aspect (``--image-size``) to keep pixels square. On the default
+camera the workspace spans about 80 % of the image width, so the crop mainly drops the wall and
+the table's near edge: a cube gains vertical, not horizontal, pixels (docs/results.md).
+
+Nothing here imports torch or lerobot.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from s2r_cli.errors import PolicyError, RequestError
+
+if TYPE_CHECKING:
+    from s2r_cli.config.sections import Config
+
+#: ``DIR/s2r_framing.json``: a checkpoint's own framing (over its dataset's)
+FRAMING_FILE = "s2r_framing.json"
+#: the sidecar's key
+FRAMING_KEY = "framing"
+#: the smallest crop side, in pixels of the recorded image
+MIN_SIDE_PX = 8
+#: ``--crop workspace``: padding around the projected workspace, a fraction of its size
+WORKSPACE_PAD = 0.05
+
+
+@dataclass(frozen=True)
+class Framing:
+    """``crop``: ``(left, top, right, bottom)`` fractions of the image; ``None``: the full frame."""
+
+    crop: tuple[float, float, float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.crop is None:
+            return
+        box = tuple(float(v) for v in self.crop)
+        if len(box) != 4 or not all(math.isfinite(v) for v in box):
+            raise RequestError(f"crop {self.crop!r}: expected 4 finite fractions L,T,R,B")
+        left, top, right, bottom = box
+        if not (0.0 <= left < right <= 1.0 and 0.0 <= top < bottom <= 1.0):
+            raise RequestError(
+                f"crop {','.join(f'{v:g}' for v in box)}: expected fractions of the image "
+                "0 <= left < right <= 1 and 0 <= top < bottom <= 1"
+            )
+        object.__setattr__(self, "crop", box)
+
+    def __str__(self) -> str:
+        return (
+            "full frame" if self.crop is None else "crop " + ",".join(f"{v:.4g}" for v in self.crop)
+        )
+
+    def box_px(self, height: int, width: int) -> tuple[int, int, int, int]:
+        """``(x0, y0, x1, y1)``: the crop's pixel bounds (``x1``, ``y1`` exclusive) in an image
+        of ``height x width``; :class:`RequestError` if a side is under :data:`MIN_SIDE_PX`."""
+        if self.crop is None:
+            return 0, 0, width, height
+        left, top, right, bottom = self.crop
+        x0, x1 = round(left * width), round(right * width)
+        y0, y1 = round(top * height), round(bottom * height)
+        if x1 - x0 < MIN_SIDE_PX or y1 - y0 < MIN_SIDE_PX:
+            raise RequestError(
+                f"{self}: {x1 - x0}x{y1 - y0} pixels of a {width}x{height} image; expected at "
+                f"least {MIN_SIDE_PX} per side"
+            )
+        return x0, y0, x1, y1
+
+    def apply(self, images: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """Crop ``(..., H, W, C)`` images (one frame or a stack); the full frame is returned as is."""
+        if self.crop is None:
+            return images
+        x0, y0, x1, y1 = self.box_px(int(images.shape[-3]), int(images.shape[-2]))
+        return np.ascontiguousarray(images[..., y0:y1, x0:x1, :])
+
+    def to_json(self) -> dict[str, Any]:
+        return {"crop": None if self.crop is None else list(self.crop)}
+
+    @classmethod
+    def from_json(cls, doc: object, where: str) -> Framing:
+        """From :meth:`to_json`'s form; :class:`PolicyError` naming ``where`` otherwise."""
+        crop = doc.get("crop", "missing") if isinstance(doc, Mapping) else "missing"
+        if crop is not None and not (
+            isinstance(crop, list)
+            and len(crop) == 4
+            and all(isinstance(v, int | float) for v in crop)
+        ):
+            raise PolicyError(
+                f'{where}: framing {doc!r}: expected {{"crop": null}} or {{"crop": [L, T, R, B]}}'
+            )
+        try:
+            return cls(None if crop is None else (crop[0], crop[1], crop[2], crop[3]))
+        except RequestError as exc:
+            raise PolicyError(f"{where}: {exc}") from None
+
+
+FULL_FRAME = Framing()
+
+
+def workspace_crop(config: Config) -> Framing:
+    """The crop that frames where the cubes are pushed (see the module docstring)."""
+    from s2r_cli.perception.plane import camera_rays
+
+    tasks, cube = config.tasks, config.scene.cube_size_m
+    reach = tasks.push_distance_m + cube
+    xs = (tasks.region_x_m[0] - cube, tasks.region_x_m[1] + cube)
+    ys = (tasks.region_y_m[0] - reach, tasks.region_y_m[1] + reach)
+    corners = np.array([(x, y, z) for x in xs for y in ys for z in (0.0, cube)])
+    eye, M = camera_rays(config.camera)
+    uvw = (corners - eye) @ np.linalg.inv(M).T
+    if np.any(uvw[:, 2] <= 0):
+        raise RequestError("crop workspace: part of the workspace is behind the camera")
+    uv = uvw[:, :2] / uvw[:, 2:3]
+    w, h = config.camera.width, config.camera.height
+    (u0, v0), (u1, v1) = uv.min(axis=0), uv.max(axis=0)
+    pad_u, pad_v = WORKSPACE_PAD * (u1 - u0), WORKSPACE_PAD * (v1 - v0)
+    box = (
+        max(0.0, (u0 - pad_u) / w),
+        max(0.0, (v0 - pad_v) / h),
+        min(1.0, (u1 + pad_u) / w),
+        min(1.0, (v1 + pad_v) / h),
+    )
+    return Framing(box)
+
+
+def parse_crop(spec: str | None) -> Framing | Literal["workspace"]:
+    """``--crop``: ``None`` (the full frame), ``workspace`` (resolved against the source's own
+    camera by the export: :func:`workspace_crop`) or ``L,T,R,B`` fractions."""
+    if spec is None or spec.strip().lower() in ("", "none", "full"):
+        return FULL_FRAME
+    if spec.strip().lower() == "workspace":
+        return "workspace"
+    try:
+        values = tuple(float(v) for v in spec.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4:
+        raise RequestError(
+            f"{{crop}} {spec!r}: expected workspace, none, or L,T,R,B fractions of the image "
+            "(e.g. 0.1,0.3,0.7,0.9)"
+        )
+    return Framing((values[0], values[1], values[2], values[3]))
+
+
+def framing_of_checkpoint(folder: Path) -> tuple[Framing, str]:
+    """A ``lerobot:DIR`` checkpoint's framing and where it was read (see the module docstring).
+
+    No ``s2r_framing.json`` and no ``train_config.json``: the full frame (a folder written by
+    ``save_pretrained`` alone). A ``train_config.json`` whose dataset is gone is an error: the
+    images the policy was trained on may have been cropped, and a guess would feed it others.
+    """
+    own = folder / FRAMING_FILE
+    if own.is_file():
+        return Framing.from_json(_read_json(own), str(own)), str(own)
+    train = folder / "train_config.json"
+    if not train.is_file():
+        return FULL_FRAME, "no train_config.json: the full frame"
+    dataset = _read_json(train).get("dataset") or {}
+    root = dataset.get("root") if isinstance(dataset, Mapping) else None
+    if root is None:
+        return FULL_FRAME, f"{train}: no dataset.root: the full frame"
+    from s2r_cli.export.sidecar import SIDECAR_NAME
+
+    sidecar = Path(root) / SIDECAR_NAME
+    if not Path(root).is_dir():
+        raise PolicyError(
+            f"lerobot:{folder}: trained on {root} ({train.name}), which is gone, so its image "
+            f"framing is unknown; restore the dataset or write {own} "
+            '({"crop": null} for full frames)'
+        )
+    if not sidecar.is_file():
+        return FULL_FRAME, f"{root}: not an s2r export: the full frame"
+    doc = _read_json(sidecar)
+    return Framing.from_json(doc.get(FRAMING_KEY, {"crop": None}), str(sidecar)), str(sidecar)
+
+
+def _read_json(path: Path) -> dict[str, Any]:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise PolicyError(f"{path}: not readable JSON ({exc})") from None
+    if not isinstance(doc, dict):
+        raise PolicyError(f"{path}: expected a JSON object")
+    return doc

@@ -299,6 +299,25 @@ def main(argv: list[str] | None = None) -> int:
         default="0.002,0.004",
         help="scripted:noise of those rollouts (m per action; comma list: one session each)",
     )
+    p.add_argument(
+        "--crop",
+        default="none",
+        help="export-lerobot --crop of the vision datasets (workspace, L,T,R,B or none); "
+        "lerobot:DIR applies the same crop when it is evaluated",
+    )
+    p.add_argument(
+        "--randomize",
+        default="",
+        help="generate-experts --randomize of the image experts (physics,visual: the sim-only "
+        "randomized row); '' = none",
+    )
+    p.add_argument(
+        "--vision-rollouts-per-task",
+        type=int,
+        default=0,
+        help="noisy closed-loop scripted rollouts with images (sim, --rollout-noise) appended "
+        "to the sim and co-trained vision datasets: recovery data",
+    )
     p.add_argument("--num-workers", type=int, default=0, help="lerobot-train data workers")
     p.add_argument(
         "--torch-threads", type=int, default=1, help="OMP/MKL threads (1: robust on a busy CPU)"
@@ -318,9 +337,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     args.rows = [r for r in args.rows.split(",") if r]
     args.noise = [float(n) for n in args.noise.split(",") if n]
-    args.rollout_noise = [
-        float(n) for n in args.rollout_noise.split(",") if n and args.state_rollouts_per_task
-    ]
+    args.rollout_noise = [float(n) for n in args.rollout_noise.split(",") if n]
     bad = [r for r in args.rows if r not in ROWS]
     if bad:
         p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")
@@ -339,10 +356,11 @@ def main(argv: list[str] | None = None) -> int:
 
     # 1. experts
     n = str(args.experts_per_task)
+    randomize = ["--randomize", args.randomize] if args.randomize else []
     run.stage(
         "experts_train",
         s2r("generate-experts", "-n", n, "--images", "--seed", str(args.seed), "--resume",
-            "--out", str(out / "experts_train"), *cam),
+            "--out", str(out / "experts_train"), *randomize, *cam),
     )  # fmt: skip
     if "state_sim" in args.rows:
         run.stage(
@@ -362,7 +380,7 @@ def main(argv: list[str] | None = None) -> int:
         # DART-style data: the closed-loop scripted pusher with seeded action noise leaves the
         # experts' state manifold and re-plans back; its successful rollouts teach recovery
         rollouts = []
-        for j, noise in enumerate(args.rollout_noise):
+        for j, noise in enumerate(args.rollout_noise if args.state_rollouts_per_task else ()):
             seed = str(args.seed + 2000 + j)
             session = out / "rollouts_state" / f"noise_{noise:g}"
             run.stage(
@@ -412,6 +430,20 @@ def main(argv: list[str] | None = None) -> int:
         )  # fmt: skip
     vision = ["--env-state", args.vision_env, "--image-size", args.image_size,
               "--image-storage", args.image_storage, "--resume"]  # fmt: skip
+    if args.crop != "none":
+        vision += ["--crop", args.crop]
+    # recovery data with images: the noisy scripted pusher's rollouts on sim, as for the state row
+    vision_rollouts = []
+    for j, noise in enumerate(args.rollout_noise if args.vision_rollouts_per_task else ()):
+        seed = str(args.seed + 3000 + j)
+        session = out / "rollouts_vision" / f"noise_{noise:g}"
+        run.stage(
+            f"rollouts_vision_{noise:g}",
+            s2r("evaluate", "--policy", f"scripted:noise={noise:g},seed={seed}",
+                "--backend", "sim", "--trials", str(args.vision_rollouts_per_task),
+                "--seed", seed, "--out", str(session), "--resume", *cam),
+        )  # fmt: skip
+        vision_rollouts.append(session)
     if "vision_lab" in args.rows:
         run.stage(
             "export_lab_vision",
@@ -424,6 +456,8 @@ def main(argv: list[str] | None = None) -> int:
             "export_sim_vision",
             s2r("export-lerobot", "--source", str(out / "experts_train"), "--out", str(ds / "sim_vision"),
                 "--repo-id", "local/sim_vision", *vision),
+            *(s2r("export-lerobot", "--source", str(r), "--out", str(ds / "sim_vision"),
+                  "--repo-id", "local/sim_vision", *vision) for r in vision_rollouts),
         )  # fmt: skip
         train(run, args, "vision_sim", "sim_vision")
     if "vision_cotrain" in args.rows:
@@ -431,6 +465,7 @@ def main(argv: list[str] | None = None) -> int:
         run.stage(
             "export_cotrain_vision",
             s2r("export-lerobot", "--source", str(out / "experts_train"), *cot, *vision),
+            *(s2r("export-lerobot", "--source", str(r), *cot, *vision) for r in vision_rollouts),
             s2r("export-lerobot", "--source", str(out / "replay_lab"), *cot, *vision),
         )
         train(run, args, "vision_cotrain", "cotrain_vision")

@@ -55,7 +55,10 @@ def test_the_state_row_trains_on_experts_plus_noisy_rollouts(tmp_path):
 
 
 def test_every_s2r_command_of_the_plan_parses(tmp_path):
-    plan = dry_run(tmp_path / "run", "--rows", "state_sim,vision_lab,vision_cotrain")
+    plan = dry_run(
+        tmp_path / "run", "--rows", "state_sim,vision_lab,vision_sim,vision_cotrain",
+        "--crop", "workspace", "--randomize", "physics,visual", "--vision-rollouts-per-task", "2",
+    )  # fmt: skip
     runner = CliRunner()
     seen = set()
     for name, cmd in plan:
@@ -67,3 +70,22 @@ def test_every_s2r_command_of_the_plan_parses(tmp_path):
         result = runner.invoke(app, [*argv, "--help"])
         assert result.exit_code == 0, (name, result.output)
     assert seen == {"generate-experts", "evaluate", "replay", "export-lerobot"}
+
+
+def test_the_vision_rows_take_the_crop_randomization_and_recovery_rollouts(tmp_path):
+    plan = dry_run(
+        tmp_path / "run", "--rows", "vision_sim,vision_cotrain", "--worlds", "sim,lab",
+        "--crop", "workspace", "--randomize", "physics,visual", "--vision-rollouts-per-task", "5",
+    )  # fmt: skip
+    names = [n for n, _ in plan]
+    experts = next(cmd for n, cmd in plan if n == "experts_train")
+    assert experts[experts.index("--randomize") + 1] == "physics,visual"
+    rollouts = [cmd for n, cmd in plan if n.startswith("rollouts_vision_")]
+    assert len(rollouts) == 2 and all("--trials" in c and "5" in c for c in rollouts)
+    assert names.index("rollouts_vision_0.004") < names.index("export_sim_vision")
+    for stage in ("export_sim_vision", "export_cotrain_vision"):
+        exports = [cmd for n, cmd in plan if n == stage]
+        assert all(cmd[cmd.index("--crop") + 1] == "workspace" for cmd in exports)
+        sources = [Path(cmd[cmd.index("--source") + 1]).name for cmd in exports]
+        assert sources[:3] == ["experts_train", "noise_0.002", "noise_0.004"]
+    assert not any(n.startswith("rollouts_state") for n in names)  # no state row asked for

@@ -323,7 +323,13 @@ def main(argv: list[str] | None = None) -> int:
         "--torch-threads", type=int, default=1, help="OMP/MKL threads (1: robust on a busy CPU)"
     )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--eval-seed", type=int, default=7, help="held-out evaluation scenes")
+    p.add_argument(
+        "--eval-seed",
+        type=int,
+        default=7,
+        help="held-out evaluation scenes: 7 is the validation seed every setting was chosen on "
+        "(docs/results.md); score a final row once on a test seed (23 for the perceived row)",
+    )
     p.add_argument("--worlds", default="sim,lab", help=f"of {','.join(WORLDS)}")
     p.add_argument("--dry-run", action="store_true", help="print the commands only")
     p.add_argument(
@@ -480,16 +486,20 @@ def main(argv: list[str] | None = None) -> int:
 
     # 6-7. ranking and table
     if set(worlds) >= {"sim", "lab"} and not args.dry_run and not run.only:
-        pairs = []
-        for name in order:
-            pairs += [
-                "--pair",
-                f"{name}={out / 'eval' / f'{name}_sim'}:{out / 'eval' / f'{name}_lab'}",
-            ]
+        pairs = ranking_pairs(out, order)
         write_table(out, order, worlds)
         shutil.rmtree(out / "ranking", ignore_errors=True)
         subprocess.check_call(s2r("rank-agreement", *pairs, "--out", str(out / "ranking")))
     return 0
+
+
+def ranking_pairs(out: Path, order: list[str]) -> list[str]:
+    """``rank-agreement --pair`` arguments: every evaluated policy once. A clipped-target
+    deployment is the same checkpoint, so it is in the table but not in the ranking family."""
+    pairs = []
+    for name in (k for k in order if not k.endswith("_clip")):
+        pairs += ["--pair", f"{name}={out / 'eval' / f'{name}_sim'}:{out / 'eval' / f'{name}_lab'}"]
+    return pairs
 
 
 def write_table(out: Path, order: list[str], worlds: list[str]) -> None:

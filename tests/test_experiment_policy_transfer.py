@@ -89,3 +89,20 @@ def test_the_vision_rows_take_the_crop_randomization_and_recovery_rollouts(tmp_p
         sources = [Path(cmd[cmd.index("--source") + 1]).name for cmd in exports]
         assert sources[:3] == ["experts_train", "noise_0.002", "noise_0.004"]
     assert not any(n.startswith("rollouts_state") for n in names)  # no state row asked for
+
+
+def test_the_ranking_family_counts_a_checkpoint_once(tmp_path):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("policy_transfer", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    order = ["act_state_sim", "act_state_sim_clip", "expert", "scripted_0.003"]
+    pairs = module.ranking_pairs(tmp_path, order)
+    names = [p.partition("=")[0] for p in pairs[1::2]]
+    assert pairs[0::2] == ["--pair"] * 3 and names == ["act_state_sim", "expert", "scripted_0.003"]
+    assert (
+        pairs[1]
+        == f"act_state_sim={tmp_path}/eval/act_state_sim_sim:{tmp_path}/eval/act_state_sim_lab"
+    )

@@ -130,7 +130,7 @@ def _ids(spec: str) -> set[int] | None:
 
 
 def camera_set(args: argparse.Namespace) -> list[str]:
-    h, w = args.image_size.split("x")
+    h, w = (args.camera_size or args.image_size).split("x")
     return ["--set", f"camera.height={h}", "--set", f"camera.width={w}"]
 
 
@@ -238,7 +238,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--state-experts-per-task", type=int, default=150, help="no images (state ACT)")
     p.add_argument("--trials", type=int, default=5, help="evaluation trials per task (4 tasks)")
     p.add_argument("--noise", default="0.003,0.006,0.01", help="scripted noise levels (m)")
-    p.add_argument("--image-size", default="96x96", help="camera HxW everywhere")
+    p.add_argument(
+        "--image-size", default="96x96", help="HxW of the vision datasets' images (and the camera)"
+    )
+    p.add_argument(
+        "--camera-size",
+        default=None,
+        help="camera HxW everywhere, if not --image-size (with --crop: record 256x256, export "
+        "the crop at --image-size, e.g. 48x192 for the default camera's workspace strip)",
+    )
     p.add_argument("--device", default="cpu")
     p.add_argument(
         "--image-storage",

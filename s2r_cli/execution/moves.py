@@ -10,16 +10,14 @@ from s2r_cli.backends.base import RobotDriver
 from s2r_cli.execution.executor import Executor
 from s2r_cli.geometry.arrays import F64
 from s2r_cli.geometry.chunks import TargetChunk
-from s2r_cli.geometry.kinematics import FR3Kinematics, check_joint_limits
+from s2r_cli.geometry.kinematics import check_joint_limits
 from s2r_cli.geometry.pose import interpolate_path
 
 #: Joint-space step of :func:`move_to_joints`, rad.
 JOINT_STEP_RAD = 0.05
 
 
-def move_to_joints(
-    driver: RobotDriver, kin: FR3Kinematics, q_goal_rad: F64, margin_rad: float = 0.0
-) -> None:
+def move_to_joints(driver: RobotDriver, q_goal_rad: F64, margin_rad: float = 0.0) -> None:
     """Joint-space straight line from the measured configuration to ``q_goal_rad``."""
     q_goal = check_joint_limits(q_goal_rad, "joint goal", margin_rad)[0]
     q0 = driver.state().q_rad

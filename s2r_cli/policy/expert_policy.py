@@ -147,8 +147,8 @@ class ExpertPolicy:
         if not poses:
             raise PolicyError(
                 "expert policy: no episode_id, and the observation has no object poses "
-                "(observation/object_poses/<name>) to find the episode by; only the sim and lab "
-                "backends send them"
+                "(observation/object_poses/<name>) to find the episode by; the sim and lab backends "
+                "send them, and a camera with {objects} camera"
             )
         assert self._tasks is not None
         candidates = sorted(eid for eid, t in self._tasks.items() if t == task)

@@ -307,7 +307,8 @@ class LeRobotPolicy:
         if self._env.needs_poses and not poses:
             raise PolicyError(
                 f"lerobot:{self.folder}: {ENV_STATE_KEY} ({self._env}) needs the object poses "
-                f"(observation/object_poses/<name>); only the sim and lab backends know them"
+                "(observation/object_poses/<name>); the sim and lab backends know them, a "
+                "camera measures them ({objects} camera)"
             )
         try:
             vec = self._env.vector(task, self._object_names, poses, self._actions_done)

@@ -147,7 +147,7 @@ class ScriptedPolicy:
         if not poses:
             raise PolicyError(
                 "scripted policy: the observation has no object poses (observation/object_poses/<name>); "
-                "only the sim and lab backends know them"
+                "the sim and lab backends know them, a camera measures them ({objects} camera)"
             )
         state = np.asarray(obs[protocol.STATE_KEY], dtype=np.float64)
         request = PushPlanRequest(

@@ -148,7 +148,7 @@ class EpisodeRunner:
                 )
             result = CalibrationResult(tuple(placed))
         self.say(f"moving to {start_label}")
-        move_to_joints(driver, self.kin, np.asarray(q_start_rad, dtype=np.float64))
+        move_to_joints(driver, np.asarray(q_start_rad, dtype=np.float64))
         return SceneSetup(result, guide)
 
     def prepare(self, ep: ExpertEpisode, guide: bool) -> SceneSetup:

@@ -393,17 +393,7 @@ def main(argv: list[str] | None = None) -> int:
     if "state_sim" in args.rows:
         # DART-style data: the closed-loop scripted pusher with seeded action noise leaves the
         # experts' state manifold and re-plans back; its successful rollouts teach recovery
-        rollouts = []
-        for j, noise in enumerate(args.rollout_noise if args.state_rollouts_per_task else ()):
-            seed = str(args.seed + 2000 + j)
-            session = out / "rollouts_state" / f"noise_{noise:g}"
-            run.stage(
-                f"rollouts_state_{noise:g}",
-                s2r("evaluate", "--policy", f"scripted:noise={noise:g},seed={seed}",
-                    "--backend", "sim", "--trials", str(args.state_rollouts_per_task),
-                    "--seed", seed, "--out", str(session), "--resume", *cam),
-            )  # fmt: skip
-            rollouts.append(session)
+        rollouts = noisy_rollouts(run, args, cam, "state", args.state_rollouts_per_task, 2000)
         state_ds = ["--out", str(ds / "sim_state"), "--repo-id", "local/sim_state",
                     "--env-state", args.state_env, "--no-images", "--resume"]  # fmt: skip
         run.stage(
@@ -447,17 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.crop != "none":
         vision += ["--crop", args.crop]
     # recovery data with images: the noisy scripted pusher's rollouts on sim, as for the state row
-    vision_rollouts = []
-    for j, noise in enumerate(args.rollout_noise if args.vision_rollouts_per_task else ()):
-        seed = str(args.seed + 3000 + j)
-        session = out / "rollouts_vision" / f"noise_{noise:g}"
-        run.stage(
-            f"rollouts_vision_{noise:g}",
-            s2r("evaluate", "--policy", f"scripted:noise={noise:g},seed={seed}",
-                "--backend", "sim", "--trials", str(args.vision_rollouts_per_task),
-                "--seed", seed, "--out", str(session), "--resume", *cam),
-        )  # fmt: skip
-        vision_rollouts.append(session)
+    vision_rollouts = noisy_rollouts(run, args, cam, "vision", args.vision_rollouts_per_task, 3000)
     if "vision_lab" in args.rows:
         run.stage(
             "export_lab_vision",
@@ -499,6 +479,25 @@ def main(argv: list[str] | None = None) -> int:
         shutil.rmtree(out / "ranking", ignore_errors=True)
         subprocess.check_call(s2r("rank-agreement", *pairs, "--out", str(out / "ranking")))
     return 0
+
+
+def noisy_rollouts(
+    run: Runner, args: argparse.Namespace, cam: list[str], kind: str, per_task: int, seed0: int
+) -> list[Path]:
+    """One sim session of ``per_task`` noisy scripted rollouts per ``--rollout-noise`` level
+    (stages ``rollouts_KIND_NOISE``, seeds ``--seed + seed0 + j``); none when ``per_task`` is 0."""
+    sessions = []
+    for j, noise in enumerate(args.rollout_noise if per_task else ()):
+        seed = str(args.seed + seed0 + j)
+        session = run.out / f"rollouts_{kind}" / f"noise_{noise:g}"
+        run.stage(
+            f"rollouts_{kind}_{noise:g}",
+            s2r("evaluate", "--policy", f"scripted:noise={noise:g},seed={seed}",
+                "--backend", "sim", "--trials", str(per_task),
+                "--seed", seed, "--out", str(session), "--resume", *cam),
+        )  # fmt: skip
+        sessions.append(session)
+    return sessions
 
 
 def ranking_pairs(out: Path, order: list[str]) -> list[str]:

@@ -36,6 +36,16 @@ def export(source: Path, out: Path, repo_id: str, *extra: str):  # type: ignore[
     )
 
 
+def image_experts(experts: Path, task: str) -> Path:
+    """One expert episode of ``task`` with 64x64 camera images."""
+    made = run(
+        "generate-experts", "--out", str(experts), "-n", "1", "--tasks", task, "--images",
+        *SMALL_CAMERA,
+    )  # fmt: skip
+    assert made.exit_code == 0, made.output
+    return experts
+
+
 def load_dataset(repo_id: str, root: Path):  # type: ignore[no-untyped-def]
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
@@ -77,12 +87,7 @@ def test_sim_replay_session_exports_a_dataset_that_loads(expert_set: Path, tmp_p
 
 
 def test_expert_set_with_images_exports_a_dataset_that_loads(tmp_path: Path) -> None:
-    experts = tmp_path / "experts_img"
-    made = run(
-        "generate-experts", "--out", str(experts), "-n", "1", "--tasks", "push_right_blue",
-        "--images", *SMALL_CAMERA,
-    )  # fmt: skip
-    assert made.exit_code == 0, made.output
+    experts = image_experts(tmp_path / "experts_img", "push_right_blue")
     out = tmp_path / "datasets" / "sim"
     result = export(experts, out, "local/sim")
     assert result.exit_code == 0, result.output
@@ -161,12 +166,7 @@ def test_image_storage_images_writes_png_frames_that_load_exactly(tmp_path: Path
     recorded (no video codec in between), and a resume must keep the dataset's storage."""
     from s2r_cli.experts.expert_set import load_expert_set
 
-    experts = tmp_path / "experts_img"
-    made = run(
-        "generate-experts", "--out", str(experts), "-n", "1", "--tasks", "push_left_red",
-        "--images", *SMALL_CAMERA,
-    )  # fmt: skip
-    assert made.exit_code == 0, made.output
+    experts = image_experts(tmp_path / "experts_img", "push_left_red")
     out = tmp_path / "datasets" / "png"
     result = export(experts, out, "local/png", "--image-storage", "images")
     assert result.exit_code == 0, result.output
@@ -197,12 +197,7 @@ def test_crop_is_applied_before_the_resize_and_stored_with_the_dataset(tmp_path:
     from s2r_cli.config import Config
     from s2r_cli.policy.framing import workspace_crop
 
-    experts = tmp_path / "experts_img"
-    made = run(
-        "generate-experts", "--out", str(experts), "-n", "1", "--tasks", "push_left_red",
-        "--images", *SMALL_CAMERA,
-    )  # fmt: skip
-    assert made.exit_code == 0, made.output
+    experts = image_experts(tmp_path / "experts_img", "push_left_red")
     out = tmp_path / "datasets" / "crop"
     result = export(
         experts, out, "local/crop", "--crop", "workspace", "--image-size", "16x48",

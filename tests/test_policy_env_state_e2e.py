@@ -6,14 +6,12 @@ environment state fits no layout is refused in one line."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from lerobot_train import train_tiny_act
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
@@ -44,22 +42,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "--env-state", "task,objects,time", "--no-images",
     )  # fmt: skip
     assert exported.exit_code == 0, exported.output
-    train = shutil.which("lerobot-train", path=str(Path(sys.executable).parent))
-    assert train is not None
-    out = root / "train"
-    cmd = [
-        train, "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",
-        "--policy.chunk_size=8", "--policy.n_action_steps=8",
-        "--policy.pretrained_backbone_weights=null", "--policy.dim_model=64",
-        "--policy.n_heads=2", "--policy.dim_feedforward=128", "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1", "--batch_size=8", "--steps=4", "--save_freq=4",
-        "--num_workers=0", "--wandb.enable=false", "--dataset.repo_id=local/e2e",
-        f"--dataset.root={ds}", "--dataset.video_backend=pyav", f"--output_dir={out}",
-    ]  # fmt: skip
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
-    folder = out / "checkpoints" / "last" / "pretrained_model"
+    folder = train_tiny_act(ds, "local/e2e", root / "train", dim_model=64, batch=8, steps=4)
     config = json.loads((folder / "config.json").read_text())
     assert config["input_features"]["observation.environment_state"] == {
         "type": "ENV",

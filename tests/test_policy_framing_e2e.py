@@ -6,14 +6,12 @@ its resize; ``s2r evaluate`` runs it on sim; a checkpoint whose dataset is gone 
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from lerobot_train import train_tiny_act
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
@@ -47,22 +45,7 @@ def checkpoint(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "--image-storage", "images",
     )  # fmt: skip
     assert exported.exit_code == 0, exported.output
-    train = shutil.which("lerobot-train", path=str(Path(sys.executable).parent))
-    assert train is not None
-    out = root / "train"
-    cmd = [
-        train, "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",
-        "--policy.chunk_size=8", "--policy.n_action_steps=8",
-        "--policy.pretrained_backbone_weights=null", "--policy.dim_model=32",
-        "--policy.n_heads=2", "--policy.dim_feedforward=64", "--policy.n_encoder_layers=1",
-        "--policy.n_decoder_layers=1", "--batch_size=4", "--steps=2", "--save_freq=2",
-        "--num_workers=0", "--wandb.enable=false", "--dataset.repo_id=local/crop",
-        f"--dataset.root={ds}", f"--output_dir={out}",
-    ]  # fmt: skip
-    env = {**os.environ, "HF_HUB_OFFLINE": "1"}
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
-    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
-    folder = out / "checkpoints" / "last" / "pretrained_model"
+    folder = train_tiny_act(ds, "local/crop", root / "train", dim_model=32, batch=4, steps=2)
     config = json.loads((folder / "config.json").read_text())
     assert config["input_features"][FEATURE]["shape"] == [3, 16, 48]
     return folder

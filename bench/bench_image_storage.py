@@ -8,12 +8,14 @@ turn, ``--rounds`` times. From its own log lines (``data_s``: fetching and prepr
 batch, ``updt_s``: forward, backward, step; means over ``--log-freq`` steps, the first line
 left out as warm-up) the bench reports samples per second and the share of data loading.
 
-Run: ``.venv/bin/python bench/bench_image_storage.py [--experts-per-task 3] [--steps 60]``
+Run: ``.venv/bin/python bench/bench_image_storage.py [--experts-per-task 3] [--steps 60]
+[--json docs/results/image_storage.json]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import re
 import shutil
@@ -79,6 +81,7 @@ def main() -> int:
     p.add_argument("--batch", type=int, default=8)
     p.add_argument("--log-freq", type=int, default=10)
     p.add_argument("--rounds", type=int, default=1)
+    p.add_argument("--json", type=Path, default=None, help="also write the figures here")
     args = p.parse_args()
     h, w = args.image_size.split("x")
     cam = ["--set", f"camera.height={h}", "--set", f"camera.width={w}"]
@@ -112,6 +115,14 @@ def main() -> int:
         print(f"{storage:<8} {rate:>10.1f} {100 * share:>12.0f} %")
     ratio = statistics.median(rates["images"]) / statistics.median(rates["video"])
     print(f"images / video (baseline): {ratio:.2f}x samples per second")
+    if args.json is not None:
+        doc = {
+            "args": {k: str(v) for k, v in vars(args).items() if k != "json"},
+            "samples_per_s": rates,
+            "data_loading_share": shares,
+            "images_over_video": ratio,
+        }
+        args.json.write_text(json.dumps(doc, indent=1) + "\n")
     return 0
 
 

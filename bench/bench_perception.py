@@ -16,13 +16,16 @@ Rounds are interleaved and the median per round is reported (a shared 2-core mac
 single timings by 2x); ratios are against the capture of the same frame. The issue's goal:
 <= 5 ms per 256x256 frame on one core.
 
-Run: ``.venv/bin/python bench/bench_perception.py [--rounds 30] [--size 256]``
+Run: ``.venv/bin/python bench/bench_perception.py [--rounds 30] [--size 256]
+[--json docs/results/perception_cost.json]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+from pathlib import Path
 import statistics
 import time
 
@@ -50,6 +53,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=30)
     ap.add_argument("--size", type=int, default=256, help="frame width and height (px)")
+    ap.add_argument("--json", type=Path, default=None, help="also write the medians here")
     args = ap.parse_args()
     cv2.setNumThreads(1)
     cfg = Config()
@@ -106,6 +110,13 @@ def main() -> None:
         ratio = med[f"perceive {world}"] / med[f"capture {world}"]
         hid = med[f"hidden {world}"] / med[f"capture {world}"]
         print(f"  perceive / capture {world}: {ratio:.3f} (a cube partly hidden: {hid:.3f})")
+    if args.json is not None:
+        doc = {
+            "size_px": args.size,
+            "rounds": args.rounds,
+            "median_ms": {k: 1000 * v for k, v in med.items()},
+        }
+        args.json.write_text(json.dumps(doc, indent=1) + "\n")
 
 
 if __name__ == "__main__":

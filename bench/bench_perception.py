@@ -25,9 +25,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from pathlib import Path
 import statistics
 import time
+from pathlib import Path
 
 import cv2
 import numpy as np

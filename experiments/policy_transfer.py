@@ -252,7 +252,7 @@ def main(argv: list[str] | None = None) -> int:
         "--image-storage",
         default="images",
         help="export-lerobot --image-storage of the vision datasets (images: PNG frames, "
-        "1.11x the samples/s of video here, bench/bench_image_storage.py)",
+        "the same samples/s as video here, 0.99x: bench/bench_image_storage.py; nothing to decode)",
     )
     p.add_argument("--offline", action="store_true", help="no ImageNet backbone weights")
     p.add_argument("--state-steps", type=int, default=10000)

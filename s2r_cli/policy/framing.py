@@ -189,9 +189,10 @@ def framing_of_checkpoint(folder: Path) -> tuple[Framing, str]:
 
     sidecar = Path(root) / SIDECAR_NAME
     if not Path(root).is_dir():
+        where = "" if Path(root).is_absolute() else ", relative to the working directory"
         raise PolicyError(
-            f"lerobot:{folder}: trained on {root} ({train.name}), which is gone, so its image "
-            f"framing is unknown; restore the dataset or write {own} "
+            f"lerobot:{folder}: trained on {root} ({train.name}'s dataset.root{where}), which "
+            f"is gone, so its image framing is unknown; restore the dataset or write {own} "
             '({"crop": null} for full frames)'
         )
     if not sidecar.is_file():

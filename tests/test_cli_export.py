@@ -219,6 +219,7 @@ def test_crop_is_applied_before_the_resize_and_stored_with_the_dataset(tmp_path:
     np.testing.assert_array_equal(frame.transpose(1, 2, 0), want)
     again = export(experts, out, "local/crop", "--resume", "--image-storage", "images")
     crop = ",".join(f"{v:g}" for v in framing.crop or ())
+    assert framing.spec == crop
     assert error_line(again) == (
         f"error: {out}: features differ: the dataset's images are {framing}, this run's full "
         f"frame; pass --crop {crop}"

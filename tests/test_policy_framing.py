@@ -56,6 +56,8 @@ def test_parse_crop() -> None:
     assert parse_crop(None) == FULL_FRAME and parse_crop("none") == FULL_FRAME
     assert parse_crop("workspace") == "workspace"
     assert parse_crop("0.1,0.2,0.9,1") == Framing((0.1, 0.2, 0.9, 1.0))
+    for f in (FULL_FRAME, Framing((0.1, 0.2, 0.9, 1.0))):
+        assert parse_crop(f.spec) == f  # the --crop value that reproduces it
     with pytest.raises(RequestError, match=r"crop '0.1,0.2': expected workspace, none, or L,T,R,B"):
         parse_crop("0.1,0.2")
 

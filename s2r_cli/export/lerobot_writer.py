@@ -169,12 +169,9 @@ def _check_features(
         )
     have_framing = Framing.from_json(sidecar.framing, str(out / SIDECAR_NAME))
     if images and have_framing != framing:
-        crop = (
-            "none" if have_framing.crop is None else ",".join(f"{v:g}" for v in have_framing.crop)
-        )
         raise ExportError(
             f"{out}: features differ: the dataset's images are {have_framing}, this run's "
-            f"{framing}; pass {{crop}} {crop}"
+            f"{framing}; pass {{crop}} {have_framing.spec}"
         )
 
 
@@ -217,8 +214,9 @@ def write_lerobot(
     ``source_id`` is already exported are skipped. Without ``resume`` ``out`` must not exist.
     ``env_state``: the ``observation.environment_state`` the episodes carry (recorded in the
     sidecar); ``images=False`` writes no camera feature; ``framing``: the crop of every image,
-    before its resize (recorded in the sidecar for ``lerobot:DIR``). Resuming, possibly from another source
-    (co-training: an expert set and a session in one dataset), both must match the dataset's.
+    before its resize (recorded in the sidecar for ``lerobot:DIR``). Resuming, possibly from
+    another source (co-training: an expert set and a session in one dataset), all three must
+    match the dataset's.
     """
     config = config or ExportConfig()
     out = Path(out)

@@ -17,10 +17,11 @@ bounds are ``round(fraction * size)``, the same function on both sides. ``--crop
 derives the box from the configuration: the tasks' sampling region widened by the push
 distance and a cube on every side (the stand-off lies inside: the finger starts behind the cube
 on the side it pushes towards the region), projected through ``camera`` (pinhole, vertical field
-of view, square pixels), padded by :data:`WORKSPACE_PAD`. The box keeps the workspace's aspect;
-export it at a size of the same aspect (``--image-size``) to keep pixels square. On the default
-camera the workspace spans about 80 % of the image width, so the crop mainly drops the wall and
-the table's near edge: a cube gains vertical, not horizontal, pixels (docs/results.md).
+of view, square pixels), padded by :data:`WORKSPACE_PAD` and clipped to the image. The box keeps
+the workspace's aspect; export it at a size of the same aspect (``--image-size``) to keep pixels
+square. On the default camera the workspace spans the image's whole width (rows 99-171 of 256),
+so the crop drops the wall and the table's near edge: a cube gains vertical, not horizontal,
+pixels (docs/ARCHITECTURE.md, "Framing").
 
 Nothing here imports torch or lerobot.
 """
@@ -71,6 +72,11 @@ class Framing:
                 "0 <= left < right <= 1 and 0 <= top < bottom <= 1"
             )
         object.__setattr__(self, "crop", box)
+
+    @property
+    def spec(self) -> str:
+        """The ``--crop`` value that gives this framing: ``none`` or ``L,T,R,B``."""
+        return "none" if self.crop is None else ",".join(f"{v:g}" for v in self.crop)
 
     def __str__(self) -> str:
         return (

@@ -74,7 +74,7 @@ def export_lerobot(
         typer.Option(
             "--crop",
             help="Crop every image before --image-size: workspace (where the cubes are pushed, "
-            "projected through the camera config, squared) or L,T,R,B fractions of the image. "
+            "as the source's camera sees it) or L,T,R,B fractions of the image. "
             "Stored with the dataset; lerobot:DIR crops the camera image the same way. "
             "Default: the full frame.",
             show_default=False,
@@ -133,7 +133,7 @@ def export_lerobot(
       s2r export-lerobot -i experts_img -o datasets/sim --repo-id local/sim --image-size 224x224
 
       s2r export-lerobot -i runs/lab_01 -o datasets/lab_crop --repo-id local/lab_crop \\
-        --crop workspace --image-size 96x96 --env-state task,time --image-storage images
+        --crop workspace --image-size 48x192 --env-state task,time --image-storage images
 
       s2r export-lerobot -i experts_img -o datasets/sim_state --repo-id local/sim_state \\
         --env-state task,objects --no-images

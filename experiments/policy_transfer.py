@@ -437,7 +437,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.crop != "none":
         vision += ["--crop", args.crop]
     # recovery data with images: the noisy scripted pusher's rollouts on sim, as for the state row
-    vision_rollouts = noisy_rollouts(run, args, cam, "vision", args.vision_rollouts_per_task, 3000)
+    sim_rows = {"vision_sim", "vision_cotrain"} & set(args.rows)  # the datasets they go into
+    per_task = args.vision_rollouts_per_task if sim_rows else 0
+    vision_rollouts = noisy_rollouts(run, args, cam, "vision", per_task, 3000)
     if "vision_lab" in args.rows:
         run.stage(
             "export_lab_vision",
@@ -448,10 +450,9 @@ def main(argv: list[str] | None = None) -> int:
     if "vision_sim" in args.rows:
         run.stage(
             "export_sim_vision",
-            s2r("export-lerobot", "--source", str(out / "experts_train"), "--out", str(ds / "sim_vision"),
-                "--repo-id", "local/sim_vision", *vision),
-            *(s2r("export-lerobot", "--source", str(r), "--out", str(ds / "sim_vision"),
-                  "--repo-id", "local/sim_vision", *vision) for r in vision_rollouts),
+            *(s2r("export-lerobot", "--source", str(source), "--out", str(ds / "sim_vision"),
+                  "--repo-id", "local/sim_vision", *vision)
+              for source in (out / "experts_train", *vision_rollouts)),
         )  # fmt: skip
         train(run, args, "vision_sim", "sim_vision")
     if "vision_cotrain" in args.rows:

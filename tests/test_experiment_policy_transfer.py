@@ -109,3 +109,16 @@ def test_the_ranking_family_counts_a_checkpoint_once(tmp_path):
         pairs[1]
         == f"act_state_sim={tmp_path}/eval/act_state_sim_sim:{tmp_path}/eval/act_state_sim_lab"
     )
+
+
+def test_no_vision_rollouts_without_a_dataset_to_put_them_in(tmp_path):
+    plan = dry_run(
+        tmp_path / "run",
+        "--rows",
+        "vision_lab",
+        "--worlds",
+        "lab",
+        "--vision-rollouts-per-task",
+        "5",
+    )
+    assert not any(n.startswith("rollouts_vision") for n, _ in plan)  # vision_lab takes lab data

@@ -25,8 +25,10 @@ under ``OUT`` (git-ignored ``runs/``). Example (CPU-sized, the run of docs/resul
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -101,6 +103,60 @@ class Runner:
                 )
             )
         print(f"[done] {name} ({time.time() - t0:.0f} s)", flush=True)
+
+    def parallel_stage(self, name: str, commands: list[list[str]], retries: int = 1) -> None:
+        """Run independent ``commands`` at once (one process each) unless ``name`` finished
+        before; each is rerun while it fails, up to ``retries`` times in all."""
+        if len(commands) == 1:
+            self.stage(name, commands[0], retries=retries)
+            return
+        if self.done(name) or not self.wanted(name):
+            print(f"[skip] {name}" + ("" if self.done(name) else " (--only)"), flush=True)
+            return
+        t0 = time.time()
+        pending = list(commands)
+        for attempt in range(retries):
+            for cmd in pending:
+                print(f"[run ] {name}: {shlex.join(cmd)}", flush=True)
+            if self.dry:
+                return
+            with self.log.open("a") as log:
+                log.write(f"\n=== {name} ({attempt + 1}/{retries}): {len(pending)} at once\n")
+                log.flush()
+                procs = [
+                    (cmd, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT))
+                    for cmd in pending
+                ]
+                pending = [cmd for cmd, proc in procs if proc.wait() != 0 or _has_aborted(cmd)]
+            if not pending:
+                break
+            print(f"[warn] {name}: {len(pending)} failed (attempt {attempt + 1})", flush=True)
+        else:
+            raise SystemExit(f"{name}: failed; see {self.log}")
+        self.marker(name).write_text(
+            json.dumps(
+                {"commands": [shlex.join(c) for c in commands], "wall_s": time.time() - t0},
+                indent=1,
+            )
+        )
+        print(f"[done] {name} ({time.time() - t0:.0f} s)", flush=True)
+
+
+def replay_sessions(out: Path, args: argparse.Namespace) -> list[tuple[Path, str]]:
+    """The lab replay sessions and their ``--episodes``: ``OUT/replay_lab`` with every episode,
+    or with ``--lab-sessions N`` N sessions ``OUT/replay_lab_I`` of contiguous id ranges, run at
+    once (one process per core; the lab's clock makes each the same as alone)."""
+    if args.lab_sessions == 1:
+        return [(out / "replay_lab", args.lab_episodes)]
+    if args.lab_episodes != "all":
+        raise SystemExit("--lab-sessions > 1 splits every episode: leave --lab-episodes all")
+    total = 4 * args.experts_per_task  # generate-experts -n is per task, ids 0..total-1
+    bounds = [round(i * total / args.lab_sessions) for i in range(args.lab_sessions + 1)]
+    return [
+        (out / f"replay_lab_{i}", f"{a}-{b - 1}")
+        for i, (a, b) in enumerate(itertools.pairwise(bounds))
+        if b > a
+    ]
 
 
 def _has_aborted(cmd: list[str]) -> bool:
@@ -189,8 +245,17 @@ def act_args(args: argparse.Namespace, vision: bool) -> list[str]:
     return out
 
 
-def checkpoint(out: Path, row: str) -> Path:
-    return out / "train" / row / "checkpoints" / "last" / "pretrained_model"
+def checkpoint(out: Path, row: str, step: int | None = None) -> Path:
+    """The checkpoint of ``row``: the last, or the one lerobot-train saved at ``step``."""
+    name = "last" if step is None else f"{step:06d}"
+    return out / "train" / row / "checkpoints" / name / "pretrained_model"
+
+
+def earlier_steps(args: argparse.Namespace, row: str) -> list[int]:
+    """The steps before the last at which ``--save-every`` has lerobot-train save ``row``."""
+    steps = args.vision_steps if row.startswith("vision") else args.state_steps
+    every = args.save_every
+    return list(range(every, steps, every)) if every else []
 
 
 def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None:
@@ -211,7 +276,7 @@ def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None
             f"--dataset.root={run.out / 'datasets' / dataset}",
             f"--output_dir={out_dir}",
             f"--job_name={row}",
-            f"--save_freq={steps}",
+            f"--save_freq={args.save_every or steps}",
         ],
     )
 
@@ -224,6 +289,8 @@ def policies(run: Runner, args: argparse.Namespace) -> dict[str, list[str]]:
     for noise in args.noise:
         out[f"scripted_{noise:g}"] = ["--policy", f"scripted:noise={noise:g}"]
     for row in args.rows:
+        for step in earlier_steps(args, row):  # distinct policies: the ranking family
+            out[f"act_{row}_s{step}"] = ["--policy", f"lerobot:{checkpoint(run.out, row, step)}"]
         out[f"act_{row}"] = ["--policy", f"lerobot:{checkpoint(run.out, row)}"]
         if args.clip:  # the same checkpoint, deployed with its targets clipped into the envelope
             out[f"act_{row}_clip"] = [*out[f"act_{row}"], "--set", CLIP]
@@ -344,6 +411,20 @@ def main(argv: list[str] | None = None) -> int:
         "--only", default="", help="run only stages whose names start so (comma list), e.g. eval_"
     )
     p.add_argument(
+        "--lab-sessions",
+        type=int,
+        default=1,
+        help="lab replay sessions run at once (contiguous episode ranges, one process each; "
+        "also generate-experts --workers)",
+    )
+    p.add_argument(
+        "--save-every",
+        type=int,
+        default=0,
+        help="lerobot-train --save_freq (0: only the last step); the earlier checkpoints are "
+        "evaluated as policies of their own (act_ROW@STEP), members of the ranking family",
+    )
+    p.add_argument(
         "--lab-episodes",
         default="all",
         help="expert episodes replayed on the lab (replay --episodes)",
@@ -368,13 +449,17 @@ def main(argv: list[str] | None = None) -> int:
     cam = camera_set(args)
     (out / "args.json").write_text(json.dumps({k: str(v) for k, v in vars(args).items()}, indent=1))
 
-    # 1. experts
+    # 1. experts (their images only where a sim vision dataset takes them: a lab replay
+    # records the lab's own camera)
     n = str(args.experts_per_task)
     randomize = ["--randomize", args.randomize] if args.randomize else []
+    sim_rows = {"vision_sim", "vision_cotrain"} & set(args.rows)  # the datasets they go into
+    images = ["--images"] if sim_rows else []
     run.stage(
         "experts_train",
-        s2r("generate-experts", "-n", n, "--images", "--seed", str(args.seed), "--resume",
-            "--out", str(out / "experts_train"), *randomize, *cam),
+        s2r("generate-experts", "-n", n, *images, "--seed", str(args.seed), "--resume",
+            "--out", str(out / "experts_train"), "--workers", str(args.lab_sessions),
+            *randomize, *cam),
     )  # fmt: skip
     if "state_sim" in args.rows:
         run.stage(
@@ -424,12 +509,15 @@ def main(argv: list[str] | None = None) -> int:
         evaluate(name)
 
     lab_rows = [r for r in args.rows if r in ("vision_lab", "vision_cotrain")]
+    lab_sessions = replay_sessions(out, args)
     if lab_rows:
-        run.stage(
+        run.parallel_stage(
             "replay_lab",
-            s2r("replay", "--experts", str(out / "experts_train"), "--backend", "lab",
-                "--episodes", args.lab_episodes, "--out", str(out / "replay_lab"), "--resume",
-                *cam),
+            [
+                s2r("replay", "--experts", str(out / "experts_train"), "--backend", "lab",
+                    "--episodes", episodes, "--out", str(session), "--resume", *cam)
+                for session, episodes in lab_sessions
+            ],
             retries=3,
         )  # fmt: skip
     vision = ["--env-state", args.vision_env, "--image-size", args.image_size,
@@ -437,14 +525,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.crop != "none":
         vision += ["--crop", args.crop]
     # recovery data with images: the noisy scripted pusher's rollouts on sim, as for the state row
-    sim_rows = {"vision_sim", "vision_cotrain"} & set(args.rows)  # the datasets they go into
     per_task = args.vision_rollouts_per_task if sim_rows else 0
     vision_rollouts = noisy_rollouts(run, args, cam, "vision", per_task, 3000)
     if "vision_lab" in args.rows:
         run.stage(
             "export_lab_vision",
-            s2r("export-lerobot", "--source", str(out / "replay_lab"), "--out", str(ds / "lab_vision"),
-                "--repo-id", "local/lab_vision", *vision),
+            *(s2r("export-lerobot", "--source", str(session), "--out", str(ds / "lab_vision"),
+                  "--repo-id", "local/lab_vision", *vision)
+              for session, _ in lab_sessions),
         )  # fmt: skip
         train(run, args, "vision_lab", "lab_vision")
     if "vision_sim" in args.rows:
@@ -461,8 +549,9 @@ def main(argv: list[str] | None = None) -> int:
             "export_cotrain_vision",
             s2r("export-lerobot", "--source", str(out / "experts_train"), *cot, *vision),
             *(s2r("export-lerobot", "--source", str(r), *cot, *vision) for r in vision_rollouts),
-            s2r("export-lerobot", "--source", str(out / "replay_lab"), *cot, *vision),
-        )
+            *(s2r("export-lerobot", "--source", str(session), *cot, *vision)
+              for session, _ in lab_sessions),
+        )  # fmt: skip
         train(run, args, "vision_cotrain", "cotrain_vision")
 
     # 5b. evaluation of the vision policies
@@ -522,7 +611,8 @@ def write_table(out: Path, order: list[str], worlds: list[str]) -> None:
             k, n = int(overall["successes"]), int(overall["trials"])
             ci = wilson_interval(k, n)  # s2r's one Wilson interval (95 %)
             row[world] = {"successes": k, "trials": n, "ci95": (ci.low, ci.high)}
-        marker = out / "stages" / f"train_{name.removeprefix('act_').removesuffix('_clip')}.json"
+        row_name = re.sub(r"_s\d+$", "", name.removeprefix("act_").removesuffix("_clip"))
+        marker = out / "stages" / f"train_{row_name}.json"
         if marker.is_file():
             row["train_wall_s"] = json.loads(marker.read_text())["wall_s"]
         rows.append(row)

@@ -296,11 +296,12 @@ def test_expert_policy_reproduces_the_replay(cfg: Config, experts: Path, tmp_pat
     )
     assert [r.status for r in replay.results] == ["success"]
     summary = evaluate(
-        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts
-    )
+        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts,
+        stop_on_success=False,
+    )  # fmt: skip
     (r,) = summary.results
     assert r.episode_id == 0 and r.status == "success"
-    assert r.stop == "budget" and r.chunks == 8  # the oracle runs its whole episode
+    assert r.stop == "budget" and r.chunks == 8  # --all-chunks: the whole episode, as replayed
     session = Session.open(tmp_path / "eval")
     assert session.info.experts == str(experts.resolve())
     ev = read_episode_bag(tmp_path / "eval" / "bags" / "episode_000000")
@@ -328,6 +329,19 @@ def test_expert_policy_reproduces_the_replay(cfg: Config, experts: Path, tmp_pat
         )
         prev_target = open_loop.T_base_tcp[(t + 1) * k - 1]
     assert np.abs(ev.target_T_base_tcp[:, :3] - rp.target_T_base_tcp[:, :3]).max() < 0.005
+
+
+def test_one_stop_rule_the_expert_stops_on_success_too(
+    cfg: Config, experts: Path, tmp_path: Path
+) -> None:
+    summary = evaluate(
+        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts
+    )
+    (r,) = summary.results
+    assert r.status == "success" and r.stop == "success"
+    assert r.chunks < cfg.expert.m_chunks  # the retract after the push is not run
+    report = json.loads((tmp_path / "eval" / EVALUATION_FILE).read_text())
+    assert report["stop_on_success"] is True
 
 
 def _tcp_travel_m(bag: Any) -> float:

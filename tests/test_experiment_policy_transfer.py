@@ -122,3 +122,39 @@ def test_no_vision_rollouts_without_a_dataset_to_put_them_in(tmp_path):
         "5",
     )
     assert not any(n.startswith("rollouts_vision") for n, _ in plan)  # vision_lab takes lab data
+
+
+def test_lab_replays_split_into_sessions_run_at_once_and_exported_into_one_dataset(tmp_path):
+    plan = dry_run(
+        tmp_path / "run", "--rows", "vision_lab", "--worlds", "lab", "--experts-per-task", "3",
+        "--lab-sessions", "2",
+    )  # fmt: skip
+    experts = next(cmd for n, cmd in plan if n == "experts_train")
+    assert "--images" not in experts  # a lab replay records the lab's own camera
+    assert experts[experts.index("--workers") + 1] == "2"
+    replays = [cmd for n, cmd in plan if n == "replay_lab"]
+    assert [c[c.index("--episodes") + 1] for c in replays] == ["0-5", "6-11"]  # 4 tasks x 3
+    sessions = [c[c.index("--out") + 1] for c in replays]
+    assert [Path(s).name for s in sessions] == ["replay_lab_0", "replay_lab_1"]
+    exports = [cmd for n, cmd in plan if n == "export_lab_vision"]
+    assert [c[c.index("--source") + 1] for c in exports] == sessions
+    assert len({c[c.index("--out") + 1] for c in exports}) == 1 and all(
+        "--resume" in c for c in exports
+    )
+    sim = dry_run(tmp_path / "sim", "--rows", "vision_sim", "--worlds", "sim")
+    assert "--images" in next(cmd for n, cmd in sim if n == "experts_train")
+
+
+def test_earlier_checkpoints_are_policies_of_their_own(tmp_path):
+    plan = dry_run(
+        tmp_path / "run", "--rows", "vision_lab", "--worlds", "sim,lab", "--no-clip",
+        "--vision-steps", "1000", "--save-every", "400",
+    )  # fmt: skip
+    train = next(cmd for n, cmd in plan if n == "train_vision_lab")
+    assert "--save_freq=400" in train and "--steps=1000" in train
+    evals = {n: cmd for n, cmd in plan if n.startswith("eval_act_vision_lab")}
+    assert sorted(evals) == sorted(
+        f"eval_act_vision_lab{s}_{w}" for s in ("_s400", "_s800", "") for w in ("sim", "lab")
+    )
+    policy = evals["eval_act_vision_lab_s800_lab"]
+    assert policy[policy.index("--policy") + 1].endswith("checkpoints/000800/pretrained_model")

@@ -53,14 +53,13 @@ def evaluate(
         ),
     ] = None,
     stop_on_success: Annotated[
-        bool | None,
+        bool,
         typer.Option(
             "--stop-on-success/--all-chunks",
-            help="End a trial once the world reports success, or run all m chunks "
-            "(default: stop, except for --policy expert).",
-            show_default=False,
+            help="End a trial once the world reports success (every policy, the expert too: "
+            "one stop rule), or run all m chunks as a replay does.",
         ),
-    ] = None,
+    ] = True,
     guide: Annotated[bool | None, guide_option("guide on fr3 only")] = None,
     device: DeviceOpt = None,
     api_key: Annotated[

@@ -288,6 +288,8 @@ def policies(run: Runner, args: argparse.Namespace) -> dict[str, list[str]]:
     }
     for noise in args.noise:
         out[f"scripted_{noise:g}"] = ["--policy", f"scripted:noise={noise:g}"]
+    for name, spec in args.policy:  # e.g. an earlier run's checkpoint, for the ranking family
+        out[name] = ["--policy", spec]
     for row in args.rows:
         for step in earlier_steps(args, row):  # distinct policies: the ranking family
             out[f"act_{row}_s{step}"] = ["--policy", f"lerobot:{checkpoint(run.out, row, step)}"]
@@ -411,6 +413,14 @@ def main(argv: list[str] | None = None) -> int:
         "--only", default="", help="run only stages whose names start so (comma list), e.g. eval_"
     )
     p.add_argument(
+        "--policy",
+        action="append",
+        default=[],
+        metavar="NAME=SPEC",
+        help="another policy to evaluate in every world and rank (repeatable), e.g. "
+        "act_state_run4=lerobot:runs/perceived/train/state_sim/checkpoints/last/pretrained_model",
+    )
+    p.add_argument(
         "--lab-sessions",
         type=int,
         default=1,
@@ -432,6 +442,10 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     args.rows = [r for r in args.rows.split(",") if r]
     args.noise = [float(n) for n in args.noise.split(",") if n]
+    named = [spec.partition("=") for spec in args.policy]
+    if any(not name or not spec or name in ("expert", *ROWS) for name, _, spec in named):
+        p.error("--policy: expected NAME=SPEC (a new name and an s2r evaluate --policy)")
+    args.policy = [(name, spec) for name, _, spec in named]
     args.rollout_noise = [float(n) for n in args.rollout_noise.split(",") if n]
     bad = [r for r in args.rows if r not in ROWS]
     if bad:
@@ -502,8 +516,9 @@ def main(argv: list[str] | None = None) -> int:
                 retries=3,
             )  # fmt: skip
 
+    extra = [name for name, _ in args.policy]
     early = [k for k in pols if k.startswith("act_state_sim")] + [
-        k for k in pols if not k.startswith("act_")
+        k for k in pols if not k.startswith("act_") or k in extra
     ]
     for name in early:
         evaluate(name)

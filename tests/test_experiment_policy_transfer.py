@@ -158,3 +158,19 @@ def test_earlier_checkpoints_are_policies_of_their_own(tmp_path):
     )
     policy = evals["eval_act_vision_lab_s800_lab"]
     assert policy[policy.index("--policy") + 1].endswith("checkpoints/000800/pretrained_model")
+
+
+def test_another_policy_is_evaluated_in_every_world(tmp_path):
+    spec = "lerobot:runs/perceived/train/state_sim/checkpoints/last/pretrained_model"
+    plan = dry_run(
+        tmp_path / "run", "--rows", "state_sim", "--worlds", "sim,lab", "--no-clip",
+        "--policy", f"act_state_run4={spec}",
+    )  # fmt: skip
+    evals = [cmd for n, cmd in plan if n.startswith("eval_act_state_run4_")]
+    assert len(evals) == 2 and all(c[c.index("--policy") + 1] == spec for c in evals)
+    bad = subprocess.run(
+        [sys.executable, str(SCRIPT), "--out", str(tmp_path / "x"), "--dry-run", "--policy", "x"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and "--policy: expected NAME=SPEC" in bad.stderr

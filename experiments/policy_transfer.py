@@ -73,11 +73,29 @@ class Runner:
     def wanted(self, name: str) -> bool:
         return not self.only or name.startswith(self.only)
 
+    def skips(self, name: str) -> bool:
+        """Whether ``name`` finished before or is not wanted (said on stdout)."""
+        if self.done(name) or not self.wanted(name):
+            print(f"[skip] {name}" + ("" if self.done(name) else " (--only)"), flush=True)
+            return True
+        return False
+
+    def finish(
+        self, name: str, commands: tuple[list[str], ...] | list[list[str]], t0: float
+    ) -> None:
+        """Mark ``name`` finished: its commands and wall time in ``OUT/stages/NAME.json``."""
+        self.marker(name).write_text(
+            json.dumps(
+                {"commands": [shlex.join(c) for c in commands], "wall_s": time.time() - t0},
+                indent=1,
+            )
+        )
+        print(f"[done] {name} ({time.time() - t0:.0f} s)", flush=True)
+
     def stage(self, name: str, *commands: list[str], retries: int = 1) -> None:
         """Run ``commands`` in order unless ``name`` finished before; ``retries``: how often the
         last command is rerun while it fails (an evaluation whose lab episodes were aborted)."""
-        if self.done(name) or not self.wanted(name):
-            print(f"[skip] {name}" + ("" if self.done(name) else " (--only)"), flush=True)
+        if self.skips(name):
             return
         t0 = time.time()
         for i, cmd in enumerate(commands):
@@ -96,13 +114,7 @@ class Runner:
             else:
                 raise SystemExit(f"{name}: failed; see {self.log}")
         if not self.dry:
-            self.marker(name).write_text(
-                json.dumps(
-                    {"commands": [shlex.join(c) for c in commands], "wall_s": time.time() - t0},
-                    indent=1,
-                )
-            )
-        print(f"[done] {name} ({time.time() - t0:.0f} s)", flush=True)
+            self.finish(name, commands, t0)
 
     def parallel_stage(self, name: str, commands: list[list[str]], retries: int = 1) -> None:
         """Run independent ``commands`` at once (one process each) unless ``name`` finished
@@ -110,8 +122,7 @@ class Runner:
         if len(commands) == 1:
             self.stage(name, commands[0], retries=retries)
             return
-        if self.done(name) or not self.wanted(name):
-            print(f"[skip] {name}" + ("" if self.done(name) else " (--only)"), flush=True)
+        if self.skips(name):
             return
         t0 = time.time()
         pending = list(commands)
@@ -133,13 +144,7 @@ class Runner:
             print(f"[warn] {name}: {len(pending)} failed (attempt {attempt + 1})", flush=True)
         else:
             raise SystemExit(f"{name}: failed; see {self.log}")
-        self.marker(name).write_text(
-            json.dumps(
-                {"commands": [shlex.join(c) for c in commands], "wall_s": time.time() - t0},
-                indent=1,
-            )
-        )
-        print(f"[done] {name} ({time.time() - t0:.0f} s)", flush=True)
+        self.finish(name, commands, t0)
 
 
 def replay_sessions(out: Path, args: argparse.Namespace) -> list[tuple[Path, str]]:
@@ -260,8 +265,7 @@ def earlier_steps(args: argparse.Namespace, row: str) -> list[int]:
 
 def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None:
     name = f"train_{row}"
-    if run.done(name) or not run.wanted(name):
-        print(f"[skip] {name}", flush=True)
+    if run.skips(name):
         return
     out_dir = run.out / "train" / row
     shutil.rmtree(out_dir, ignore_errors=True)  # an interrupted run restarts (lerobot-train

@@ -514,7 +514,10 @@ def main(argv: list[str] | None = None) -> int:
         for world in worlds:
             run.stage(
                 f"eval_{name}_{world}",
-                s2r("evaluate", *pols[name], *world_args(world, cam), "--trials", str(args.trials),
+                # one stop rule for every policy, the expert too (its own default: the whole
+                # episode, as a replay)
+                s2r("evaluate", *pols[name], *world_args(world, cam), "--stop-on-success",
+                    "--trials", str(args.trials),
                     "--seed", str(args.eval_seed), "--device", args.device,
                     "--out", str(out / "eval" / f"{name}_{world}"), "--resume"),
                 retries=3,

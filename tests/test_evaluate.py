@@ -296,12 +296,11 @@ def test_expert_policy_reproduces_the_replay(cfg: Config, experts: Path, tmp_pat
     )
     assert [r.status for r in replay.results] == ["success"]
     summary = evaluate(
-        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts,
-        stop_on_success=False,
-    )  # fmt: skip
+        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts
+    )
     (r,) = summary.results
     assert r.episode_id == 0 and r.status == "success"
-    assert r.stop == "budget" and r.chunks == 8  # --all-chunks: the whole episode, as replayed
+    assert r.stop == "budget" and r.chunks == 8  # the oracle runs its whole episode
     session = Session.open(tmp_path / "eval")
     assert session.info.experts == str(experts.resolve())
     ev = read_episode_bag(tmp_path / "eval" / "bags" / "episode_000000")
@@ -331,12 +330,13 @@ def test_expert_policy_reproduces_the_replay(cfg: Config, experts: Path, tmp_pat
     assert np.abs(ev.target_T_base_tcp[:, :3] - rp.target_T_base_tcp[:, :3]).max() < 0.005
 
 
-def test_one_stop_rule_the_expert_stops_on_success_too(
-    cfg: Config, experts: Path, tmp_path: Path
-) -> None:
+def test_the_expert_stops_on_success_when_asked(cfg: Config, experts: Path, tmp_path: Path) -> None:
+    # its default is the whole episode (a closed-loop replay, what gap-report compares); the
+    # experiments score every policy with one rule, --stop-on-success
     summary = evaluate(
-        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts
-    )
+        "expert", "sim", cfg, "push_left_red", 1, tmp_path / "eval", 0, experts=experts,
+        stop_on_success=True,
+    )  # fmt: skip
     (r,) = summary.results
     assert r.status == "success" and r.stop == "success"
     assert r.chunks < cfg.expert.m_chunks  # the retract after the push is not run

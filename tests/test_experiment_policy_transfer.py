@@ -70,6 +70,9 @@ def test_every_s2r_command_of_the_plan_parses(tmp_path):
         result = runner.invoke(app, [*argv, "--help"])
         assert result.exit_code == 0, (name, result.output)
     assert seen == {"generate-experts", "evaluate", "replay", "export-lerobot"}
+    evals = [cmd for name, cmd in plan if name.startswith("eval_")]
+    assert any("expert" in cmd for cmd in evals)
+    assert all("--stop-on-success" in cmd for cmd in evals)  # one stop rule, the expert's too
 
 
 def test_the_vision_rows_take_the_crop_randomization_and_recovery_rollouts(tmp_path):

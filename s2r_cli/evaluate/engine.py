@@ -75,8 +75,8 @@ class EvaluateRequest:
     ``policy``: a SPEC (``expert``, ``scripted``, ``lerobot:DIR``, ``ws://HOST:PORT``) or a
     :class:`Policy` object; ``tasks``: ``"all"``, comma-separated names, or tasks; ``trials``: per
     task; ``experts``: run the scenes of this expert set; ``stop_on_success``: end a trial as soon
-    as the world reports success (every policy, the expert too: one stop rule; ``False``: run all
-    m chunks, as a replay does); ``guide``: place objects with the pointer guide (``None``:
+    as the world reports success (``None``: yes, except for ``--policy expert``, which runs its
+    whole episode as a replay does); ``guide``: place objects with the pointer guide (``None``:
     on ``fr3`` only); ``device`` / ``api_key``: for a ``lerobot:`` / ``ws://`` policy;
     ``resume`` / ``overwrite``: the ``out`` policy
     (:func:`~s2r_cli.rollout.episode.claim_session`); ``robot_ip`` / ``camera``: fr3 only;
@@ -93,7 +93,7 @@ class EvaluateRequest:
     trials: int = 5
     seed: int = 0
     experts: Path | None = None
-    stop_on_success: bool = True
+    stop_on_success: bool | None = None
     guide: bool | None = None
     device: str | None = None
     api_key: str | None = None
@@ -125,6 +125,10 @@ class EvaluateRequest:
     @property
     def is_expert(self) -> bool:
         return isinstance(self.policy, str) and parse_spec(self.policy).kind == "expert"
+
+    @property
+    def stops_on_success(self) -> bool:
+        return (not self.is_expert) if self.stop_on_success is None else self.stop_on_success
 
     @property
     def guides(self) -> bool:
@@ -223,7 +227,7 @@ def evaluate_policy(request: EvaluateRequest, progress: ProgressFn = no_progress
             policy_metadata=meta,
             seed=int(request.seed),
             scenes="expert set" if expert_set is not None else "sampled",
-            stop_on_success=request.stop_on_success,
+            stop_on_success=request.stops_on_success,
             guide=request.guides,
             tasks=tuple(t.name for t in task_list),
             trials_per_task=request.trials,

@@ -53,13 +53,14 @@ def evaluate(
         ),
     ] = None,
     stop_on_success: Annotated[
-        bool,
+        bool | None,
         typer.Option(
             "--stop-on-success/--all-chunks",
-            help="End a trial once the world reports success (every policy, the expert too: "
-            "one stop rule), or run all m chunks as a replay does.",
+            help="End a trial once the world reports success, or run all m chunks "
+            "(default: stop, except for --policy expert).",
+            show_default=False,
         ),
-    ] = True,
+    ] = None,
     guide: Annotated[bool | None, guide_option("guide on fr3 only")] = None,
     device: DeviceOpt = None,
     api_key: Annotated[

@@ -436,7 +436,7 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=0,
         help="lerobot-train --save_freq (0: only the last step); the earlier checkpoints are "
-        "evaluated as policies of their own (act_ROW@STEP), members of the ranking family",
+        "evaluated as policies of their own (act_ROW_sSTEP), members of the ranking family",
     )
     p.add_argument(
         "--lab-episodes",

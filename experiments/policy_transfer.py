@@ -256,11 +256,15 @@ def checkpoint(out: Path, row: str, step: int | None = None) -> Path:
     return out / "train" / row / "checkpoints" / name / "pretrained_model"
 
 
+def row_steps(args: argparse.Namespace, row: str) -> int:
+    """The training steps of ``row`` (``--vision-steps`` or ``--state-steps``)."""
+    return args.vision_steps if row.startswith("vision") else args.state_steps
+
+
 def earlier_steps(args: argparse.Namespace, row: str) -> list[int]:
     """The steps before the last at which ``--save-every`` has lerobot-train save ``row``."""
-    steps = args.vision_steps if row.startswith("vision") else args.state_steps
     every = args.save_every
-    return list(range(every, steps, every)) if every else []
+    return list(range(every, row_steps(args, row), every)) if every else []
 
 
 def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None:
@@ -270,7 +274,6 @@ def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None
     out_dir = run.out / "train" / row
     shutil.rmtree(out_dir, ignore_errors=True)  # an interrupted run restarts (lerobot-train
     # refuses an existing --output_dir without --resume)
-    steps = args.vision_steps if row.startswith("vision") else args.state_steps
     run.stage(
         name,
         [
@@ -280,7 +283,7 @@ def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None
             f"--dataset.root={run.out / 'datasets' / dataset}",
             f"--output_dir={out_dir}",
             f"--job_name={row}",
-            f"--save_freq={args.save_every or steps}",
+            f"--save_freq={args.save_every or row_steps(args, row)}",
         ],
     )
 
@@ -292,14 +295,16 @@ def policies(run: Runner, args: argparse.Namespace) -> dict[str, list[str]]:
     }
     for noise in args.noise:
         out[f"scripted_{noise:g}"] = ["--policy", f"scripted:noise={noise:g}"]
-    for name, spec in args.policy:  # e.g. an earlier run's checkpoint, for the ranking family
-        out[name] = ["--policy", spec]
     for row in args.rows:
         for step in earlier_steps(args, row):  # distinct policies: the ranking family
             out[f"act_{row}_s{step}"] = ["--policy", f"lerobot:{checkpoint(run.out, row, step)}"]
         out[f"act_{row}"] = ["--policy", f"lerobot:{checkpoint(run.out, row)}"]
         if args.clip:  # the same checkpoint, deployed with its targets clipped into the envelope
             out[f"act_{row}_clip"] = [*out[f"act_{row}"], "--set", CLIP]
+    for name, spec in args.policy:  # e.g. an earlier run's checkpoint, for the ranking family
+        if name in out:
+            raise SystemExit(f"--policy {name}=...: the runner's own policy {name} has that name")
+        out[name] = ["--policy", spec]
     return out
 
 
@@ -447,7 +452,7 @@ def main(argv: list[str] | None = None) -> int:
     args.rows = [r for r in args.rows.split(",") if r]
     args.noise = [float(n) for n in args.noise.split(",") if n]
     named = [spec.partition("=") for spec in args.policy]
-    if any(not name or not spec or name in ("expert", *ROWS) for name, _, spec in named):
+    if any(not name or not spec for name, _, spec in named):
         p.error("--policy: expected NAME=SPEC (a new name and an s2r evaluate --policy)")
     args.policy = [(name, spec) for name, _, spec in named]
     args.rollout_noise = [float(n) for n in args.rollout_noise.split(",") if n]

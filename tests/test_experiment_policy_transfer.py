@@ -177,3 +177,10 @@ def test_another_policy_is_evaluated_in_every_world(tmp_path):
         text=True,
     )
     assert bad.returncode == 2 and "--policy: expected NAME=SPEC" in bad.stderr
+    taken = subprocess.run(
+        [sys.executable, str(SCRIPT), "--out", str(tmp_path / "y"), "--dry-run",
+         "--policy", "expert=scripted"],
+        capture_output=True,
+        text=True,
+    )  # fmt: skip
+    assert taken.returncode == 1 and "the runner's own policy expert has that name" in taken.stderr

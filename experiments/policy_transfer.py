@@ -274,11 +274,15 @@ def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None
     out_dir = run.out / "train" / row
     shutil.rmtree(out_dir, ignore_errors=True)  # an interrupted run restarts (lerobot-train
     # refuses an existing --output_dir without --resume)
+    policy = act_args(args, row.startswith("vision"))
+    if row in args.init:  # warm start: the checkpoint's architecture and weights, the new
+        # dataset's normalization stats, a fresh optimizer (lerobot-train --policy.path)
+        policy = [f"--policy.path={args.init[row]}", *policy[1:]]
     run.stage(
         name,
         [
             LEROBOT_TRAIN,
-            *act_args(args, row.startswith("vision")),
+            *policy,
             f"--dataset.repo_id=local/{dataset}",
             f"--dataset.root={run.out / 'datasets' / dataset}",
             f"--output_dir={out_dir}",
@@ -444,6 +448,15 @@ def main(argv: list[str] | None = None) -> int:
         "evaluated as policies of their own (act_ROW_sSTEP), members of the ranking family",
     )
     p.add_argument(
+        "--init",
+        action="append",
+        default=[],
+        metavar="ROW=CHECKPOINT",
+        help="start ROW's training from CHECKPOINT's weights instead of from scratch "
+        "(repeatable), e.g. vision_cotrain=runs/vision_big/train/vision_lab/checkpoints/"
+        "007500/pretrained_model: the lab ACT trained on with the co-trained data",
+    )
+    p.add_argument(
         "--lab-episodes",
         default="all",
         help="expert episodes replayed on the lab (replay --episodes)",
@@ -456,6 +469,10 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--policy: expected NAME=SPEC (a new name and an s2r evaluate --policy)")
     args.policy = [(name, spec) for name, _, spec in named]
     args.rollout_noise = [float(n) for n in args.rollout_noise.split(",") if n]
+    inits = [spec.partition("=") for spec in args.init]
+    if any(row not in ROWS or not path for row, _, path in inits):
+        p.error(f"--init: expected ROW=CHECKPOINT with ROW one of {', '.join(ROWS)}")
+    args.init = {row: path for row, _, path in inits}
     bad = [r for r in args.rows if r not in ROWS]
     if bad:
         p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")

@@ -11,9 +11,17 @@ from pathlib import Path
 
 
 def train_tiny_act(
-    dataset: Path, repo_id: str, out: Path, *, dim_model: int, batch: int, steps: int
+    dataset: Path,
+    repo_id: str,
+    out: Path,
+    *,
+    dim_model: int,
+    batch: int,
+    steps: int,
+    init: Path | None = None,
 ) -> Path:
-    """Train on the export at ``dataset``; returns ``checkpoints/last/pretrained_model``."""
+    """Train on the export at ``dataset``, from scratch or from the checkpoint ``init`` (as the
+    experiment runner's ``--init``); returns ``checkpoints/last/pretrained_model``."""
     train = shutil.which("lerobot-train", path=str(Path(sys.executable).parent))
     assert train is not None
     cmd = [
@@ -26,6 +34,8 @@ def train_tiny_act(
         f"--dataset.repo_id={repo_id}", f"--dataset.root={dataset}",
         "--dataset.video_backend=pyav", f"--output_dir={out}",
     ]  # fmt: skip
+    if init is not None:  # lerobot-train refuses --policy.type beside --policy.path
+        cmd[1] = f"--policy.path={init}"
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]

@@ -184,3 +184,28 @@ def test_another_policy_is_evaluated_in_every_world(tmp_path):
         text=True,
     )  # fmt: skip
     assert taken.returncode == 1 and "the runner's own policy expert has that name" in taken.stderr
+
+
+def test_a_row_can_start_from_a_checkpoint(tmp_path):
+    ckpt = "runs/vision_big/train/vision_lab/checkpoints/007500/pretrained_model"
+    plan = dry_run(
+        tmp_path / "run", "--rows", "vision_lab,vision_cotrain", "--worlds", "sim", "--no-clip",
+        "--init", f"vision_cotrain={ckpt}",
+    )  # fmt: skip
+    warm = next(cmd for n, cmd in plan if n == "train_vision_cotrain")
+    cold = next(cmd for n, cmd in plan if n == "train_vision_lab")
+    # lerobot-train refuses --policy.type beside --policy.path; every other knob still applies
+    assert f"--policy.path={ckpt}" in warm and not any(c.startswith("--policy.type") for c in warm)
+    assert "--policy.type=act" in cold and not any(c.startswith("--policy.path") for c in cold)
+    assert [c for c in warm if not c.startswith("--policy.path")] == [
+        c.replace("vision_lab", "vision_cotrain").replace("lab_vision", "cotrain_vision")
+        for c in cold
+        if c != "--policy.type=act"
+    ]
+    bad = subprocess.run(
+        [sys.executable, str(SCRIPT), "--out", str(tmp_path / "x"), "--dry-run",
+         "--init", f"vision_real={ckpt}"],
+        capture_output=True,
+        text=True,
+    )  # fmt: skip
+    assert bad.returncode == 2 and "--init: expected ROW=CHECKPOINT with ROW one of" in bad.stderr

@@ -95,3 +95,27 @@ def test_checkpoint_whose_dataset_moved_is_refused(checkpoint: Path, tmp_path: P
         make_policy(f"lerobot:{moved}")
     (moved / "s2r_framing.json").write_text(json.dumps({"crop": None}))
     assert make_policy(f"lerobot:{moved}").metadata["framing"] == "full frame"
+
+
+@pytest.mark.slow
+def test_a_checkpoint_trains_on_from_its_weights(checkpoint: Path, tmp_path: Path) -> None:
+    """The runner's ``--init``: lerobot-train ``--policy.path`` with the runner's other knobs,
+    on a dataset of its own; the result keeps the architecture and the framing."""
+    ds = tmp_path / "ds"
+    exported = run(
+        "export-lerobot", "--source", str(checkpoint.parents[3] / "experts"), "--out", str(ds),
+        "--repo-id", "local/more", "--env-state", "task,time", "--crop", "workspace",
+        "--image-size", "16x48", "--image-storage", "images",
+    )  # fmt: skip
+    assert exported.exit_code == 0, exported.output
+    folder = train_tiny_act(
+        ds, "local/more", tmp_path / "train", dim_model=32, batch=4, steps=1, init=checkpoint
+    )
+    config = json.loads((folder / "config.json").read_text())
+    assert config["dim_model"] == 32
+    assert config["input_features"][FEATURE]["shape"] == [3, 16, 48]
+    train_config = json.loads((folder / "train_config.json").read_text())
+    assert train_config["dataset"]["root"] == str(ds)
+    assert Path(train_config["policy"]["pretrained_path"]) == checkpoint
+    policy = make_policy(f"lerobot:{folder}")
+    assert policy.metadata["framing"] == str(workspace_crop(Config()))

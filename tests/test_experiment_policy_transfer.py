@@ -20,13 +20,18 @@ from s2r_cli.cli.app import app
 SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "policy_transfer.py"
 
 
-def dry_run(out: Path, *args: str) -> list[tuple[str, list[str]]]:
-    done = subprocess.run(
+def planned(out: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    """The runner's ``--dry-run`` with ``args``, finished (its exit code unchecked)."""
+    return subprocess.run(
         [sys.executable, str(SCRIPT), "--out", str(out), "--dry-run", *args],
         capture_output=True,
         text=True,
-        check=True,
     )
+
+
+def dry_run(out: Path, *args: str) -> list[tuple[str, list[str]]]:
+    done = planned(out, *args)
+    assert done.returncode == 0, done.stderr
     plan = []
     for line in done.stdout.splitlines():
         if line.startswith("[run ] "):
@@ -171,18 +176,9 @@ def test_another_policy_is_evaluated_in_every_world(tmp_path):
     )  # fmt: skip
     evals = [cmd for n, cmd in plan if n.startswith("eval_act_state_run4_")]
     assert len(evals) == 2 and all(c[c.index("--policy") + 1] == spec for c in evals)
-    bad = subprocess.run(
-        [sys.executable, str(SCRIPT), "--out", str(tmp_path / "x"), "--dry-run", "--policy", "x"],
-        capture_output=True,
-        text=True,
-    )
+    bad = planned(tmp_path / "x", "--policy", "x")
     assert bad.returncode == 2 and "--policy: expected NAME=SPEC" in bad.stderr
-    taken = subprocess.run(
-        [sys.executable, str(SCRIPT), "--out", str(tmp_path / "y"), "--dry-run",
-         "--policy", "expert=scripted"],
-        capture_output=True,
-        text=True,
-    )  # fmt: skip
+    taken = planned(tmp_path / "y", "--policy", "expert=scripted")
     assert taken.returncode == 1 and "the runner's own policy expert has that name" in taken.stderr
 
 
@@ -202,10 +198,5 @@ def test_a_row_can_start_from_a_checkpoint(tmp_path):
         for c in cold
         if c != "--policy.type=act"
     ]
-    bad = subprocess.run(
-        [sys.executable, str(SCRIPT), "--out", str(tmp_path / "x"), "--dry-run",
-         "--init", f"vision_real={ckpt}"],
-        capture_output=True,
-        text=True,
-    )  # fmt: skip
+    bad = planned(tmp_path / "x", "--init", f"vision_real={ckpt}")
     assert bad.returncode == 2 and "--init: expected ROW=CHECKPOINT with ROW one of" in bad.stderr

@@ -277,7 +277,10 @@ def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None
     policy = act_args(args, row.startswith("vision"))
     if row in args.init:  # warm start: the checkpoint's architecture and weights, the new
         # dataset's normalization stats, a fresh optimizer (lerobot-train --policy.path)
-        policy = [f"--policy.path={args.init[row]}", *policy[1:]]
+        # (lerobot-train refuses --policy.type beside --policy.path)
+        policy = [f"--policy.path={args.init[row]}"] + [
+            a for a in policy if not a.startswith("--policy.type=")
+        ]
     run.stage(
         name,
         [
@@ -469,13 +472,13 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--policy: expected NAME=SPEC (a new name and an s2r evaluate --policy)")
     args.policy = [(name, spec) for name, _, spec in named]
     args.rollout_noise = [float(n) for n in args.rollout_noise.split(",") if n]
-    inits = [spec.partition("=") for spec in args.init]
-    if any(row not in ROWS or not path for row, _, path in inits):
-        p.error(f"--init: expected ROW=CHECKPOINT with ROW one of {', '.join(ROWS)}")
-    args.init = {row: path for row, _, path in inits}
     bad = [r for r in args.rows if r not in ROWS]
     if bad:
         p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")
+    inits = [spec.partition("=") for spec in args.init]
+    if any(row not in args.rows or not path for row, _, path in inits):  # else never trained
+        p.error(f"--init: expected ROW=CHECKPOINT with ROW one of --rows: {', '.join(args.rows)}")
+    args.init = {row: path for row, _, path in inits}
     bad = [w for w in args.worlds.split(",") if w and w not in WORLDS]
     if bad:
         p.error(f"--worlds: unknown {bad}; worlds are {', '.join(WORLDS)}")

@@ -35,7 +35,7 @@ def train_tiny_act(
         "--dataset.video_backend=pyav", f"--output_dir={out}",
     ]  # fmt: skip
     if init is not None:  # lerobot-train refuses --policy.type beside --policy.path
-        cmd[1] = f"--policy.path={init}"
+        cmd = [f"--policy.path={init}" if a == "--policy.type=act" else a for a in cmd]
     env = {**os.environ, "HF_HUB_OFFLINE": "1"}
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]

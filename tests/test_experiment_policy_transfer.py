@@ -200,3 +200,5 @@ def test_a_row_can_start_from_a_checkpoint(tmp_path):
     ]
     bad = planned(tmp_path / "x", "--init", f"vision_real={ckpt}")
     assert bad.returncode == 2 and "--init: expected ROW=CHECKPOINT with ROW one of" in bad.stderr
+    absent = planned(tmp_path / "z", "--rows", "vision_lab", "--init", f"vision_cotrain={ckpt}")
+    assert absent.returncode == 2 and "ROW one of --rows: vision_lab" in absent.stderr

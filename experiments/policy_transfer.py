@@ -9,7 +9,8 @@ Stages, each a subprocess of s2r's own CLI or of ``lerobot-train`` (no training 
 3. ``export_*``        export-lerobot: sim state (``--env-state task,objects,time --no-images``), lab
                        vision (``--env-state task,time``), sim vision, co-train (sim, then --resume
                        with the lab session)
-4. ``train_*``         lerobot-train, ACT, sizes from the knobs
+4. ``train_*``         lerobot-train, ACT, sizes from the knobs; asked for more steps than a
+                       finished row has, the runner resumes it there (``train_ROW_toSTEPS``)
 5. ``eval_*``          s2r evaluate on sim and lab, ``--trials`` per task (4 tasks), held-out seed
                        (what needs no lab data first: the state policy, expert, scripted family)
 6. ``rank``            s2r rank-agreement over every policy evaluated on both worlds
@@ -267,8 +268,18 @@ def earlier_steps(args: argparse.Namespace, row: str) -> list[int]:
     return list(range(every, row_steps(args, row), every)) if every else []
 
 
+def trained_step(out: Path, row: str) -> int | None:
+    """The step of ``row``'s last checkpoint (lerobot-train's ``training_step.json``), if any."""
+    f = out / "train" / row / "checkpoints" / "last" / "training_state" / "training_step.json"
+    return int(json.loads(f.read_text())["step"]) if f.is_file() else None
+
+
 def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None:
     name = f"train_{row}"
+    done_at = trained_step(run.out, row) if run.done(name) else None
+    if done_at is not None and done_at < row_steps(args, row):
+        train_on(run, args, row, done_at)
+        return
     if run.skips(name):
         return
     out_dir = run.out / "train" / row
@@ -291,6 +302,39 @@ def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None
             f"--output_dir={out_dir}",
             f"--job_name={row}",
             f"--save_freq={args.save_every or row_steps(args, row)}",
+        ],
+    )
+
+
+def train_on(run: Runner, args: argparse.Namespace, row: str, done_at: int) -> None:
+    """Resume ``row``'s finished training at its last checkpoint (step ``done_at``) up to the
+    steps asked for now (stage ``train_ROW_toSTEPS``): lerobot-train ``--resume`` keeps the
+    data, optimizer state and schedule. The old last checkpoint is now ``act_ROW_sDONE_AT``:
+    its finished evaluations are moved to that name, not rerun and not mistaken for the new
+    last checkpoint's."""
+    steps = row_steps(args, row)
+    name = f"train_{row}_to{steps}"
+    if run.skips(name):
+        return
+    for world in WORLDS:
+        for kind, old, new in (
+            ("dir", run.out / "eval" / f"act_{row}_{world}",
+             run.out / "eval" / f"act_{row}_s{done_at}_{world}"),
+            ("marker", run.marker(f"eval_act_{row}_{world}"),
+             run.marker(f"eval_act_{row}_s{done_at}_{world}")),
+        ):  # fmt: skip
+            if old.exists() and not new.exists():
+                print(f"[move] {kind} {old} -> {new}", flush=True)
+                if not run.dry:
+                    old.rename(new)
+    run.stage(
+        name,
+        [
+            LEROBOT_TRAIN,
+            f"--config_path={checkpoint(run.out, row) / 'train_config.json'}",
+            "--resume=true",
+            f"--steps={steps}",
+            f"--save_freq={args.save_every or steps}",
         ],
     )
 
@@ -340,8 +384,9 @@ def main(argv: list[str] | None = None) -> int:
         "the same samples/s as video here, 0.99x: bench/bench_image_storage.py; nothing to decode)",
     )
     p.add_argument("--offline", action="store_true", help="no ImageNet backbone weights")
-    p.add_argument("--state-steps", type=int, default=10000)
-    p.add_argument("--vision-steps", type=int, default=1000)
+    more = "; more than a finished row's steps: its training is resumed there"
+    p.add_argument("--state-steps", type=int, default=10000, help="lerobot-train --steps" + more)
+    p.add_argument("--vision-steps", type=int, default=1000, help="lerobot-train --steps" + more)
     p.add_argument("--state-dim", type=int, default=128)
     p.add_argument("--vision-dim", type=int, default=128)
     p.add_argument("--layers", type=int, default=2)
@@ -659,9 +704,10 @@ def write_table(out: Path, order: list[str], worlds: list[str]) -> None:
             ci = wilson_interval(k, n)  # s2r's one Wilson interval (95 %)
             row[world] = {"successes": k, "trials": n, "ci95": (ci.low, ci.high)}
         row_name = re.sub(r"_s\d+$", "", name.removeprefix("act_").removesuffix("_clip"))
-        marker = out / "stages" / f"train_{row_name}.json"
-        if marker.is_file():
-            row["train_wall_s"] = json.loads(marker.read_text())["wall_s"]
+        markers = [out / "stages" / f"train_{row_name}.json"]  # and any resumed trainings
+        markers += sorted((out / "stages").glob(f"train_{row_name}_to*.json"))
+        if markers[0].is_file():
+            row["train_wall_s"] = sum(json.loads(m.read_text())["wall_s"] for m in markers)
         rows.append(row)
     (out / "transfer_table.json").write_text(json.dumps(rows, indent=1))
     lines = ["| policy | " + " | ".join(worlds) + " |", "|---|" + "---|" * len(worlds)]

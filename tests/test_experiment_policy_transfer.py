@@ -7,6 +7,7 @@ would run is accepted by s2r's own parser.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import shlex
 import subprocess
@@ -202,3 +203,50 @@ def test_a_row_can_start_from_a_checkpoint(tmp_path):
     assert bad.returncode == 2 and "--init: expected ROW=CHECKPOINT with ROW one of" in bad.stderr
     absent = planned(tmp_path / "z", "--rows", "vision_lab", "--init", f"vision_cotrain={ckpt}")
     assert absent.returncode == 2 and "ROW one of --rows: vision_lab" in absent.stderr
+
+
+def _load_runner():
+    spec = importlib.util.spec_from_file_location("policy_transfer", SCRIPT)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_asked_for_more_steps_a_finished_row_trains_on_from_its_last_checkpoint(
+    tmp_path, monkeypatch
+):
+    """A row trained to step 40 and evaluated there, asked for 60: lerobot-train --resume from
+    the last checkpoint, and step 40's evaluations become act_ROW_s40's (nothing rerun)."""
+    out = tmp_path / "run"
+    last = out / "train" / "vision_lab" / "checkpoints" / "last"
+    (last / "training_state").mkdir(parents=True)
+    (last / "training_state" / "training_step.json").write_text('{"step": 40}')
+    (out / "stages").mkdir(parents=True)
+    (out / "stages" / "train_vision_lab.json").write_text('{"commands": [], "wall_s": 7.0}')
+    (out / "eval" / "act_vision_lab_lab").mkdir(parents=True)
+    (out / "eval" / "act_vision_lab_lab" / "evaluation.json").write_text("{}")
+    (out / "stages" / "eval_act_vision_lab_lab.json").write_text('{"commands": [], "wall_s": 1}')
+    common = ["--out", str(out), "--rows", "vision_lab", "--worlds", "lab", "--no-clip",
+              "--save-every", "20", "--only", "train_"]  # fmt: skip
+
+    calls: list[list[str]] = []
+    runner = _load_runner()
+    monkeypatch.setattr(runner.subprocess, "call", lambda cmd, **_: calls.append(cmd) or 0)
+    assert runner.main([*common, "--vision-steps", "40"]) == 0
+    assert calls == []  # finished at the steps asked for: nothing to do
+
+    assert runner.main([*common, "--vision-steps", "60"]) == 0
+    (cmd,) = calls
+    assert cmd[0].endswith("lerobot-train") and "--resume=true" in cmd
+    assert f"--config_path={last / 'pretrained_model' / 'train_config.json'}" in cmd
+    assert "--steps=60" in cmd and "--save_freq=20" in cmd
+    assert (out / "eval" / "act_vision_lab_s40_lab" / "evaluation.json").is_file()
+    assert (out / "stages" / "eval_act_vision_lab_s40_lab.json").is_file()
+    assert not (out / "eval" / "act_vision_lab_lab").exists()
+    assert (out / "stages" / "train_vision_lab_to60.json").is_file()
+
+    plan = dry_run(out, "--rows", "vision_lab", "--worlds", "lab", "--no-clip",
+                   "--save-every", "20", "--vision-steps", "60")  # fmt: skip
+    evals = [n for n, _ in plan if n.startswith("eval_act_vision_lab")]
+    assert evals == ["eval_act_vision_lab_s20_lab", "eval_act_vision_lab_lab"]  # s40: moved

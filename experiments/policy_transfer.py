@@ -270,7 +270,7 @@ def earlier_steps(args: argparse.Namespace, row: str) -> list[int]:
 
 def trained_step(out: Path, row: str) -> int | None:
     """The step of ``row``'s last checkpoint (lerobot-train's ``training_step.json``), if any."""
-    f = out / "train" / row / "checkpoints" / "last" / "training_state" / "training_step.json"
+    f = checkpoint(out, row).parent / "training_state" / "training_step.json"
     return int(json.loads(f.read_text())["step"]) if f.is_file() else None
 
 
@@ -309,7 +309,8 @@ def train(run: Runner, args: argparse.Namespace, row: str, dataset: str) -> None
 def train_on(run: Runner, args: argparse.Namespace, row: str, done_at: int) -> None:
     """Resume ``row``'s finished training at its last checkpoint (step ``done_at``) up to the
     steps asked for now (stage ``train_ROW_toSTEPS``): lerobot-train ``--resume`` keeps the
-    data, optimizer state and schedule. The old last checkpoint is now ``act_ROW_sDONE_AT``:
+    data, optimizer state and schedule, and writes to the folder it was trained in (a moved run
+    folder is not followed). The old last checkpoint is now ``act_ROW_sDONE_AT``:
     its finished evaluations are moved to that name, not rerun and not mistaken for the new
     last checkpoint's."""
     steps = row_steps(args, row)
@@ -317,14 +318,14 @@ def train_on(run: Runner, args: argparse.Namespace, row: str, done_at: int) -> N
     if run.skips(name):
         return
     for world in WORLDS:
-        for kind, old, new in (
-            ("dir", run.out / "eval" / f"act_{row}_{world}",
-             run.out / "eval" / f"act_{row}_s{done_at}_{world}"),
-            ("marker", run.marker(f"eval_act_{row}_{world}"),
-             run.marker(f"eval_act_{row}_s{done_at}_{world}")),
-        ):  # fmt: skip
+        was, now = f"act_{row}_{world}", f"act_{row}_s{done_at}_{world}"
+        eval_dir = run.out / "eval"
+        for old, new in (
+            (eval_dir / was, eval_dir / now),
+            (run.marker(f"eval_{was}"), run.marker(f"eval_{now}")),
+        ):
             if old.exists() and not new.exists():
-                print(f"[move] {kind} {old} -> {new}", flush=True)
+                print(f"[move] {old} -> {new}", flush=True)
                 if not run.dry:
                     old.rename(new)
     run.stage(

@@ -14,6 +14,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+from lerobot_train import train_tiny_act
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
@@ -250,3 +252,34 @@ def test_asked_for_more_steps_a_finished_row_trains_on_from_its_last_checkpoint(
                    "--save-every", "20", "--vision-steps", "60")  # fmt: skip
     evals = [n for n, _ in plan if n.startswith("eval_act_vision_lab")]
     assert evals == ["eval_act_vision_lab_s20_lab", "eval_act_vision_lab_lab"]  # s40: moved
+
+
+@pytest.mark.slow
+def test_the_resume_trains_a_real_checkpoint_on(tmp_path, monkeypatch):
+    """The runner's resume command on lerobot-train itself: a tiny image ACT trained 2 steps,
+    asked for 4, ends at step 4 with its architecture."""
+    pytest.importorskip("lerobot", reason="needs the lerobot extra")
+    camera = ["--set", "camera.width=64", "--set", "camera.height=64"]
+    experts, ds = tmp_path / "experts", tmp_path / "ds"
+    cli = CliRunner()
+    made = cli.invoke(app, ["generate-experts", "--out", str(experts), "-n", "1", "--images",
+                            "--tasks", "push_left_red", *camera])  # fmt: skip
+    assert made.exit_code == 0, made.output
+    exported = cli.invoke(app, ["export-lerobot", "--source", str(experts), "--out", str(ds),
+                                "--repo-id", "local/more", "--env-state", "task,time",
+                                "--image-size", "16x48", "--image-storage", "images"])  # fmt: skip
+    assert exported.exit_code == 0, exported.output
+    out = tmp_path / "run"
+    train_tiny_act(ds, "local/more", out / "train" / "vision_lab", dim_model=32, batch=4, steps=2)
+    (out / "stages").mkdir()
+    (out / "stages" / "train_vision_lab.json").write_text('{"commands": [], "wall_s": 1.0}')
+
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    runner = _load_runner()
+    args = ["--out", str(out), "--rows", "vision_lab", "--worlds", "lab", "--no-clip",
+            "--vision-steps", "4", "--only", "train_", "--torch-threads", "1"]  # fmt: skip
+    assert runner.main(args) == 0, (out / "stages" / "log.txt").read_text()[-3000:]
+    assert runner.trained_step(out, "vision_lab") == 4
+    folder = runner.checkpoint(out, "vision_lab", 4)
+    assert json.loads((folder / "config.json").read_text())["dim_model"] == 32
+    assert (out / "stages" / "train_vision_lab_to4.json").is_file()

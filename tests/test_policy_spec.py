@@ -49,6 +49,10 @@ def _obs(**poses: np.ndarray) -> dict[str, object]:
         ("lerobot:/abs/path:with:colons", PolicySpec("lerobot", "/abs/path:with:colons")),
         ("ws://127.0.0.1:8000", PolicySpec("ws", "ws://127.0.0.1:8000")),
         ("wss://gpu-box:443", PolicySpec("ws", "wss://gpu-box:443")),
+        (
+            "ensemble:lerobot:a+scripted:noise=0.01,seed=2",
+            PolicySpec("ensemble", "lerobot:a+scripted:noise=0.01,seed=2"),
+        ),
     ],
 )
 def test_parse_spec(text: str, expected: PolicySpec) -> None:
@@ -62,7 +66,7 @@ def test_unknown_spec_lists_the_valid_forms(text: str) -> None:
         InputError,
         match=re.escape(
             "unknown policy; valid forms are 'expert', 'scripted[:noise=M,seed=N]', "
-            "'lerobot:DIR' or 'ws://HOST:PORT'"
+            "'lerobot:DIR', 'ws://HOST:PORT' or 'ensemble:SPEC+SPEC[+...]'"
         ),
     ):
         parse_spec(text)
@@ -75,7 +79,7 @@ def test_incomplete_specs(text: str) -> None:
 
 
 def test_registry_is_explicit_and_covers_every_form() -> None:
-    assert set(REGISTRY) == {"expert", "scripted", "lerobot", "ws"}
+    assert set(REGISTRY) == {"expert", "scripted", "lerobot", "ws", "ensemble"}
     assert len(VALID_FORMS) == len(REGISTRY)
 
 

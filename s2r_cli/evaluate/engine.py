@@ -45,7 +45,13 @@ from s2r_cli.evaluate.report import (
 from s2r_cli.evaluate.trials import ScenePlanner, TrialSpec, plan_trials, sample_trial_scene
 from s2r_cli.experts.expert_set import load_expert_set
 from s2r_cli.policy.base import Policy
-from s2r_cli.policy.spec import PolicyResources, make_policy, parse_spec
+from s2r_cli.policy.spec import (
+    ENSEMBLE_SEPARATOR,
+    PolicyResources,
+    ensemble_members,
+    make_policy,
+    parse_spec,
+)
 from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.rollout.camera_world import (
     object_source,
@@ -288,6 +294,9 @@ def _policy_identity(spec: str | Policy) -> str:
     parsed = parse_spec(spec)
     if parsed.kind == "lerobot":
         return f"lerobot:{Path(parsed.arg).expanduser().resolve()}"
+    if parsed.kind == "ensemble":
+        members = ensemble_members(spec, parsed.arg)
+        return "ensemble:" + ENSEMBLE_SEPARATOR.join(_policy_identity(str(m)) for m in members)
     return str(parsed)
 
 

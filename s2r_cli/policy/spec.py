@@ -7,7 +7,10 @@ Valid forms:
   ``scripted:noise=0.01[,seed=N]`` adds seeded Gaussian noise to each action's translation
   (standard deviation in metres per action and axis): a graded policy family;
 * ``lerobot:DIR`` — a LeRobot pretrained policy folder;
-* ``ws://HOST:PORT`` (or ``wss://``) — a policy server.
+* ``ws://HOST:PORT`` (or ``wss://``) — a policy server;
+* ``ensemble:A+B[+...]`` — two or more of the forms above (not an ensemble), each asked every
+  observation, their chunks averaged (:mod:`s2r_cli.policy.ensemble`); ``+`` separates members,
+  so a member's folder may not contain one.
 
 The registry is a plain dict from a form's name to a builder; importing this module builds
 nothing and imports neither torch nor lerobot.
@@ -32,7 +35,7 @@ class PolicySpec:
     arg: str = ""
 
     def __str__(self) -> str:
-        if self.kind in ("lerobot", "scripted") and self.arg:
+        if self.kind in ("lerobot", "scripted", "ensemble") and self.arg:
             return f"{self.kind}:{self.arg}"
         return self.arg if self.kind == "ws" else self.kind
 
@@ -56,7 +59,14 @@ class PolicyResources:
     api_key: str | None = field(default=None, repr=False)  # never printed
 
 
-VALID_FORMS = ("expert", "scripted[:noise=M,seed=N]", "lerobot:DIR", "ws://HOST:PORT")
+VALID_FORMS = (
+    "expert",
+    "scripted[:noise=M,seed=N]",
+    "lerobot:DIR",
+    "ws://HOST:PORT",
+    "ensemble:SPEC+SPEC[+...]",
+)
+ENSEMBLE_SEPARATOR = "+"
 
 
 def scripted_options(spec: str, arg: str) -> tuple[float, int]:
@@ -98,6 +108,9 @@ def parse_spec(spec: str) -> PolicySpec:
         if not folder:
             raise RequestError(f"{{policy}} {spec!r}: lerobot:DIR needs a checkpoint folder")
         return PolicySpec("lerobot", folder)
+    if text.startswith("ensemble:"):
+        members = ensemble_members(spec, text[len("ensemble:") :])
+        return PolicySpec("ensemble", ENSEMBLE_SEPARATOR.join(str(m) for m in members))
     if text.startswith(("ws://", "wss://")):
         rest = text.split("://", 1)[1]
         if not rest or rest.startswith(("/", ":")):
@@ -106,6 +119,19 @@ def parse_spec(spec: str) -> PolicySpec:
     raise RequestError(
         f"{{policy}} {spec!r}: unknown policy; valid forms are {choices(VALID_FORMS)}"
     )
+
+
+def ensemble_members(spec: str, arg: str) -> tuple[PolicySpec, ...]:
+    """The parsed members of ``ensemble:A+B[+...]``: two or more, none an ensemble itself."""
+    parts = [part.strip() for part in arg.split(ENSEMBLE_SEPARATOR)]
+    if len(parts) < 2 or not all(parts):
+        raise RequestError(
+            f"{{policy}} {spec!r}: expected ensemble:SPEC+SPEC[+...] (two or more policies "
+            "separated by '+')"
+        )
+    if any(part.startswith("ensemble:") for part in parts):
+        raise RequestError(f"{{policy}} {spec!r}: an ensemble member cannot be an ensemble")
+    return tuple(parse_spec(part) for part in parts)
 
 
 def _build_expert(spec: PolicySpec, res: PolicyResources) -> Policy:
@@ -153,6 +179,21 @@ def _build_ws(spec: PolicySpec, res: PolicyResources) -> Policy:
     )
 
 
+def _build_ensemble(spec: PolicySpec, res: PolicyResources) -> Policy:
+    from s2r_cli.policy.ensemble import EnsemblePolicy
+
+    built: list[Policy] = []
+    members = ensemble_members(str(spec), spec.arg)
+    try:
+        for member in members:
+            built.append(make_policy(member, res))
+        return EnsemblePolicy(built, [str(m) for m in members])
+    except BaseException:
+        for policy in built:
+            policy.close()
+        raise
+
+
 Builder = Callable[[PolicySpec, PolicyResources], Policy]
 
 #: SPEC kind -> builder. Add a policy kind here (and to :func:`parse_spec`).
@@ -161,6 +202,7 @@ REGISTRY: dict[str, Builder] = {
     "scripted": _build_scripted,
     "lerobot": _build_lerobot,
     "ws": _build_ws,
+    "ensemble": _build_ensemble,
 }
 
 

@@ -34,7 +34,11 @@ from s2r_cli.evaluate.report import TaskSummary
 
 def evaluate(
     policy: Annotated[
-        str, policy_option("expert | scripted[:noise=M,seed=N] | lerobot:DIR | ws://HOST:PORT")
+        str,
+        policy_option(
+            "expert | scripted[:noise=M,seed=N] | lerobot:DIR | ws://HOST:PORT | "
+            "ensemble:SPEC+SPEC (chunks averaged)"
+        ),
     ],
     out: Annotated[Path, out_option("Session folder (runs/eval_NAME).")],
     backend: Annotated[str, backend_option()] = "lab",
@@ -99,6 +103,8 @@ def evaluate(
       s2r evaluate --policy ws://127.0.0.1:8000 --backend lab --out runs/eval_ws
 
       s2r evaluate --policy expert --experts experts --backend sim --out runs/eval_expert
+
+      s2r evaluate --policy ensemble:lerobot:CKPT_A+lerobot:CKPT_B --backend lab --out runs/eval_ens
     """
     request = EvaluateRequest(
         policy=policy,

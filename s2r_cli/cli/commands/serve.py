@@ -28,7 +28,10 @@ from s2r_cli.progress import Progress
 
 def serve_policy(
     policy: Annotated[
-        str, policy_option("expert | scripted | lerobot:DIR | ws://HOST:PORT (a relay)")
+        str,
+        policy_option(
+            "expert | scripted | lerobot:DIR | ws://HOST:PORT (a relay) | ensemble:SPEC+SPEC"
+        ),
     ],
     host: Annotated[
         str,

@@ -64,12 +64,25 @@ class Runner:
         self.only = only
         (out / "stages").mkdir(parents=True, exist_ok=True)
         self.log = out / "stages" / "log.txt"
+        self._renamed: dict[str, bool] = {}  # a dry run's renames: stage -> done as if moved
 
     def marker(self, name: str) -> Path:
         return self.out / "stages" / f"{name}.json"
 
     def done(self, name: str) -> bool:
-        return self.marker(name).is_file()
+        return self._renamed.get(name, self.marker(name).is_file())
+
+    def rename(self, was: str, now: str, folder: Path, new_folder: Path) -> None:
+        """The finished stage ``was`` is called ``now`` from here on: its marker and its output
+        ``folder`` move (said on stdout). A dry run moves nothing but plans as if it had."""
+        finished = self.done(was) and not self.done(now)
+        for old, new in ((folder, new_folder), (self.marker(was), self.marker(now))):
+            if old.exists() and not new.exists():  # a folder of an unfinished stage moves too
+                print(f"[move] {old} -> {new}", flush=True)
+                if not self.dry:
+                    old.rename(new)
+        if self.dry and finished:
+            self._renamed.update({was: False, now: True})
 
     def wanted(self, name: str) -> bool:
         return not self.only or name.startswith(self.only)
@@ -319,15 +332,7 @@ def train_on(run: Runner, args: argparse.Namespace, row: str, done_at: int) -> N
         return
     for world in WORLDS:
         was, now = f"act_{row}_{world}", f"act_{row}_s{done_at}_{world}"
-        eval_dir = run.out / "eval"
-        for old, new in (
-            (eval_dir / was, eval_dir / now),
-            (run.marker(f"eval_{was}"), run.marker(f"eval_{now}")),
-        ):
-            if old.exists() and not new.exists():
-                print(f"[move] {old} -> {new}", flush=True)
-                if not run.dry:
-                    old.rename(new)
+        run.rename(f"eval_{was}", f"eval_{now}", run.out / "eval" / was, run.out / "eval" / now)
     run.stage(
         name,
         [

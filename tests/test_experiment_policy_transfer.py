@@ -238,6 +238,17 @@ def test_asked_for_more_steps_a_finished_row_trains_on_from_its_last_checkpoint(
     assert runner.main([*common, "--vision-steps", "40"]) == 0
     assert calls == []  # finished at the steps asked for: nothing to do
 
+    # the dry run says what moves and plans as if it had: step 40's evaluations are not redone
+    plan_args = ["--rows", "vision_lab", "--worlds", "lab", "--no-clip", "--save-every", "20",
+                 "--vision-steps", "60"]  # fmt: skip
+    dry = planned(out, *plan_args)
+    assert "[move] " in dry.stdout and "[skip] eval_act_vision_lab_s40_lab" in dry.stdout
+    assert (out / "eval" / "act_vision_lab_lab").is_dir()  # nothing moved
+    assert [n for n, _ in dry_run(out, *plan_args) if n.startswith("eval_act_vision_lab")] == [
+        "eval_act_vision_lab_s20_lab",
+        "eval_act_vision_lab_lab",
+    ]
+
     assert runner.main([*common, "--vision-steps", "60"]) == 0
     (cmd,) = calls
     assert cmd[0].endswith("lerobot-train") and "--resume=true" in cmd
@@ -248,8 +259,7 @@ def test_asked_for_more_steps_a_finished_row_trains_on_from_its_last_checkpoint(
     assert not (out / "eval" / "act_vision_lab_lab").exists()
     assert (out / "stages" / "train_vision_lab_to60.json").is_file()
 
-    plan = dry_run(out, "--rows", "vision_lab", "--worlds", "lab", "--no-clip",
-                   "--save-every", "20", "--vision-steps", "60")  # fmt: skip
+    plan = dry_run(out, *plan_args)
     evals = [n for n, _ in plan if n.startswith("eval_act_vision_lab")]
     assert evals == ["eval_act_vision_lab_s20_lab", "eval_act_vision_lab_lab"]  # s40: moved
 

@@ -450,6 +450,12 @@ def main(argv: list[str] | None = None) -> int:
         "lerobot:DIR applies the same crop when it is evaluated",
     )
     p.add_argument(
+        "--colour-swap",
+        action="store_true",
+        help="export-lerobot --colour-swap for the vision datasets: each episode also with the "
+        "cubes' colours and the task's colour swapped",
+    )
+    p.add_argument(
         "--randomize",
         default="",
         help="generate-experts --randomize of the image experts (physics,visual: the sim-only "
@@ -622,6 +628,8 @@ def main(argv: list[str] | None = None) -> int:
               "--image-storage", args.image_storage, "--resume"]  # fmt: skip
     if args.crop != "none":
         vision += ["--crop", args.crop]
+    if args.colour_swap:
+        vision += ["--colour-swap"]
     # recovery data with images: the noisy scripted pusher's rollouts on sim, as for the state row
     per_task = args.vision_rollouts_per_task if sim_rows else 0
     vision_rollouts = noisy_rollouts(run, args, cam, "vision", per_task, 3000)

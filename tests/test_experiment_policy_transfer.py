@@ -87,7 +87,7 @@ def test_the_vision_rows_take_the_crop_randomization_and_recovery_rollouts(tmp_p
     plan = dry_run(
         tmp_path / "run", "--rows", "vision_sim,vision_cotrain", "--worlds", "sim,lab",
         "--crop", "workspace", "--randomize", "physics,visual", "--vision-rollouts-per-task", "5",
-        "--camera-size", "256x256", "--image-size", "48x192",
+        "--camera-size", "256x256", "--image-size", "48x192", "--colour-swap",
     )  # fmt: skip
     names = [n for n, _ in plan]
     experts = next(cmd for n, cmd in plan if n == "experts_train")
@@ -100,6 +100,7 @@ def test_the_vision_rows_take_the_crop_randomization_and_recovery_rollouts(tmp_p
         exports = [cmd for n, cmd in plan if n == stage]
         assert all(cmd[cmd.index("--crop") + 1] == "workspace" for cmd in exports)
         assert all(cmd[cmd.index("--image-size") + 1] == "48x192" for cmd in exports)
+        assert all("--colour-swap" in cmd for cmd in exports)
         sources = [Path(cmd[cmd.index("--source") + 1]).name for cmd in exports]
         assert sources[:3] == ["experts_train", "noise_0.002", "noise_0.004"]
     assert not any(n.startswith("rollouts_state") for n in names)  # no state row asked for

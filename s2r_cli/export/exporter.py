@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Literal
 
 from s2r_cli.errors import RequestError, choices
+from s2r_cli.export.colour_swap import SWAP_SUFFIX, colour_swapped, cube_colours
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import (
     ExportEpisode,
@@ -63,6 +64,8 @@ class ExportRequest:
     the crop of every image before its resize, stored with the dataset for ``lerobot:DIR``
     (:mod:`s2r_cli.policy.framing`); ``workspace``: the one that frames the cubes' workspace
     through the camera the source was recorded with.
+    ``colour_swap``: each episode also once with the cubes' colours and the task's colour
+    swapped (:mod:`s2r_cli.export.colour_swap`).
     ``export``: the ``export`` config section. Field names are the ``s2r
     export-lerobot`` parameters' (errors name them)."""
 
@@ -78,6 +81,7 @@ class ExportRequest:
     objects: str | None = None
     image_storage: str | None = None
     framing: Framing | Literal["workspace"] = FULL_FRAME
+    colour_swap: bool = False
     export: ExportConfig = field(default_factory=ExportConfig)
 
     def __post_init__(self) -> None:
@@ -99,6 +103,8 @@ class ExportRequest:
             raise RequestError(
                 f"{{crop}} {self.framing}: there are no images to crop (--no-images)"
             )
+        if self.colour_swap and not self.images:
+            raise RequestError("{colour_swap}: there are no images to recolour (--no-images)")
         if self.objects not in (None, *OBJECT_TOPICS):
             raise RequestError(
                 f"{{objects}} {self.objects!r}: expected {choices(tuple(OBJECT_TOPICS))}"
@@ -163,6 +169,11 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
     framing = (
         workspace_crop(src.recorded_config()) if request.framing == "workspace" else request.framing
     )
+    colours = (
+        cube_colours([(c.name, c.rgba) for c in src.recorded_config().scene.cubes])
+        if request.colour_swap
+        else None
+    )
     entries = src.episodes()
     skipped: list[SkippedEpisode] = []
     todo: list[SourceEpisode] = []
@@ -171,7 +182,7 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
         why = f"{e.status}" + (f": {e.reason}" if e.reason else "")
         if e.excluded is not None:
             skipped.append(SkippedEpisode(e.episode_id, e.source_id, e.excluded))
-        elif e.source_id in done_ids:
+        elif e.source_id in done_ids and (colours is None or e.source_id + SWAP_SUFFIX in done_ids):
             skipped.append(SkippedEpisode(e.episode_id, e.source_id, "already exported"))
         elif e.frames == 0:  # a zero-frame episode (LeRobot has no empty episodes)
             skipped.append(
@@ -199,7 +210,11 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
 
     def load_all() -> Iterator[ExportEpisode]:
         for e in todo:
-            yield src.load(e)
+            episode = src.load(e)
+            if episode.source_id not in done_ids:
+                yield episode
+            if colours is not None and episode.source_id + SWAP_SUFFIX not in done_ids:
+                yield colour_swapped(episode, colours)
 
     def on_episode(w: WrittenEpisode) -> None:
         written.append(w)
@@ -207,9 +222,11 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
             Progress(
                 "export",
                 len(written),
-                len(todo),
+                len(todo) * (2 if colours is not None else 1),
                 f"episode {w.episode_id}: {w.frames} frames",
-                outcome=next(e.status for e in todo if e.source_id == w.source_id),
+                outcome=next(
+                    e.status for e in todo if w.source_id.removesuffix(SWAP_SUFFIX) == e.source_id
+                ),
             )
         )
 

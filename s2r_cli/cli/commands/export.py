@@ -104,6 +104,15 @@ def export_lerobot(
             show_default=False,
         ),
     ] = None,
+    colour_swap: Annotated[
+        bool,
+        typer.Option(
+            "--colour-swap",
+            help="Also write each episode with the red and blue cubes' colours swapped in the "
+            "images and in the task (push_left_red -> push_left_blue), actions unchanged: "
+            "only the colour tells which cube to push.",
+        ),
+    ] = False,
     objects: Annotated[
         str | None,
         typer.Option(
@@ -135,6 +144,9 @@ def export_lerobot(
       s2r export-lerobot -i runs/lab_01 -o datasets/lab_crop --repo-id local/lab_crop \\
         --crop workspace --image-size 48x192 --env-state task,time --image-storage images
 
+      s2r export-lerobot -i experts_img -o datasets/sim_swap --repo-id local/sim_swap \
+        --crop workspace --image-size 32x128 --env-state task,time --colour-swap
+
       s2r export-lerobot -i experts_img -o datasets/sim_state --repo-id local/sim_state \\
         --env-state task,objects --no-images
 
@@ -155,6 +167,7 @@ def export_lerobot(
         objects=objects,
         image_storage=image_storage,
         framing=parse_crop(crop),
+        colour_swap=colour_swap,
         export=cfg.export,
     )
     with progress_bars() as bars:

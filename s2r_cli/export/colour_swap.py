@@ -1,0 +1,112 @@
+"""``export-lerobot --colour-swap``: each episode once more with the two cubes' colours swapped.
+
+Why: the vision ACT's commonest failure on the lab is pushing the *other* cube (docs/results.md,
+run 10): it has not bound the task's colour to the cube of that colour. The swapped copy of an
+episode shows the same motion with the cubes' colours exchanged and the task's colour with them
+(``push_left_red`` -> ``push_left_blue``), so the scene's geometry can no longer tell which cube
+to push; only the colour can. The actions stay as they are: the pushed cube is where it was.
+
+What changes in the copy:
+
+* every camera image: a pixel whose chromaticity ``rgb / (r + g + b)`` lies within
+  :data:`CHROMA_TOLERANCE` of one cube's configured colour takes the other's, scaled channel by
+  channel (``rgb * rgb_other / rgb_cube``: the shading stays); table, robot and background stay;
+* the instruction and task (the LeRobot ``task``) and the environment state: the task's one-hot
+  and each object's columns (``red.x`` <-> ``blue.x``) swap places;
+* ``source_id``: ``<id>+swap``, so a resumed export knows which copies it wrote.
+
+It needs exactly the two colours of :data:`s2r_cli.tasks.COLORS` in ``scene.cubes``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from s2r_cli.errors import RequestError, choices
+from s2r_cli.export.episode import ExportEpisode
+from s2r_cli.tasks import ALL_TASKS, COLORS
+
+#: Largest chromaticity distance (L2 over ``rgb / sum``) of a pixel recoloured as a cube's: the
+#: lab's and sim's cube faces lie within 0.05 of their colour, the table 0.4 away.
+CHROMA_TOLERANCE = 0.15
+SWAP_SUFFIX = "+swap"
+
+RGB = tuple[float, float, float]
+
+
+def cube_colours(cubes: Sequence[tuple[str, Sequence[float]]]) -> dict[str, RGB]:
+    """``name -> rgb`` (0-1) of the scene's cubes, checked: the two colours of the tasks."""
+    colours = {name: (float(c[0]), float(c[1]), float(c[2])) for name, c in cubes}
+    if sorted(colours) != sorted(COLORS):
+        raise RequestError(
+            f"{{colour_swap}}: needs the cubes {choices(COLORS)} in scene.cubes, the source "
+            f"has {choices(colours) if colours else 'none'}"
+        )
+    for name, rgb in colours.items():
+        if min(rgb) <= 0.0:
+            raise RequestError(
+                f"{{colour_swap}}: cube {name!r} rgb {list(rgb)}: expected every channel > 0 "
+                "(the swap scales channel by channel)"
+            )
+    return colours
+
+
+def _chroma(rgb: NDArray[np.float64]) -> NDArray[np.float64]:
+    return rgb / np.maximum(rgb.sum(axis=-1, keepdims=True), 1e-9)
+
+
+def swap_colours(images: NDArray[np.uint8], a: RGB, b: RGB) -> NDArray[np.uint8]:
+    """``(..., 3)`` uint8 images with the pixels of colour ``a`` recoloured ``b`` and back."""
+    px = images.astype(np.float64)
+    out = px.copy()
+    ca, cb = np.asarray(a), np.asarray(b)
+    chroma = _chroma(px)
+    for src, dst in ((ca, cb), (cb, ca)):
+        mask = np.linalg.norm(chroma - _chroma(src), axis=-1) < CHROMA_TOLERANCE
+        out[mask] = px[mask] * (dst / src)
+    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+
+
+def _swapped_task_name(name: str) -> str:
+    task = next((t for t in ALL_TASKS if t.name == name), None)
+    if task is None:
+        raise RequestError(f"{{colour_swap}}: unknown task {name!r}")
+    return f"push_{task.direction}_{task.other_color}"
+
+
+def _swapped_column(name: str) -> str:
+    head, dot, tail = name.partition(".")
+    if head == "task":
+        return f"task.{_swapped_task_name(tail)}"
+    if head in COLORS and dot:
+        return f"{next(c for c in COLORS if c != head)}.{tail}"
+    return name
+
+
+def colour_swapped(episode: ExportEpisode, colours: Mapping[str, RGB]) -> ExportEpisode:
+    """The episode's colour-swapped copy (see the module doc)."""
+    task = next((t for t in ALL_TASKS if t.instruction == episode.instruction), None)
+    if task is None:
+        raise RequestError(
+            f"{{colour_swap}}: episode {episode.episode_id} ({episode.source_path}): "
+            f"instruction {episode.instruction!r} names none of the tasks"
+        )
+    other = next(t for t in ALL_TASKS if t.name == _swapped_task_name(task.name))
+    a, b = colours[COLORS[0]], colours[COLORS[1]]
+    images = {cam: swap_colours(img, a, b) for cam, img in episode.images.items()}
+    env_state = episode.env_state
+    if env_state is not None:
+        names = list(episode.env_state_names)
+        order = [names.index(_swapped_column(n)) for n in names]
+        env_state = env_state[:, order]
+    return replace(
+        episode,
+        instruction=other.instruction,
+        images=images,
+        env_state=env_state,
+        source_id=episode.source_id + SWAP_SUFFIX,
+    )

@@ -138,9 +138,16 @@ def judge_success(
             False, f"{task.color} cube left the table (at {np.round(pos, 3).tolist()})", along
         )
     if along < tasks_cfg.success_distance_m:
+        # a policy that pushed the wrong cube is told apart from one that missed both
+        instead = (
+            f"; the {task.other_color} cube moved {other_motion * 100:.1f} cm instead"
+            if other_motion > tasks_cfg.other_cube_max_motion_m
+            else ""
+        )
         return SuccessResult(
             False,
-            f"{task.color} cube moved {along * 100:.1f} cm {task.direction}, needs {tasks_cfg.success_distance_m * 100:.1f} cm",
+            f"{task.color} cube moved {along * 100:.1f} cm {task.direction}, needs "
+            f"{tasks_cfg.success_distance_m * 100:.1f} cm{instead}",
             along,
         )
     if lateral > tasks_cfg.max_lateral_drift_m:

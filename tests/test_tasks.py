@@ -210,3 +210,17 @@ def test_success_threshold_follows_the_config() -> None:
     lenient_cfg = TASKS.model_copy(update={"success_distance_m": 0.04})
     lenient = judge_success(task, initial, final, lenient_cfg, SCENE)
     assert not strict.success and lenient.success
+
+
+@pytest.mark.parametrize("task", ALL_TASKS, ids=lambda t: t.name)
+def test_pushing_the_wrong_cube_is_named_in_the_reason(task: Task) -> None:
+    initial = _scene(task, 2)
+    shove = TASKS.push_distance_m * task.direction_vec
+    final = {**initial, task.other_color: _moved(initial[task.other_color], shove)}
+    verdict = judge_success(task, initial, final, TASKS, SCENE)
+    assert not verdict.success
+    _one_line(verdict.reason)
+    expected = f"; the {task.other_color} cube moved {TASKS.push_distance_m * 100:.1f} cm instead"
+    assert verdict.reason.endswith(expected)
+    untouched = judge_success(task, initial, dict(initial), TASKS, SCENE)
+    assert "instead" not in untouched.reason  # missing both cubes says nothing more

@@ -24,7 +24,8 @@ from s2r_cli.cli.app import app
 from s2r_cli.config import Config, load_config
 from s2r_cli.errors import RequestError
 from s2r_cli.perception import configured_table_plane
-from s2r_cli.rollout.camera_world import object_source, reads_object_poses
+from s2r_cli.policy.base import reads_object_poses
+from s2r_cli.rollout.camera_world import object_source
 
 MISSING = (
     "fr3 has no camera calibration (perception.table_plane): run `s2r calibrate --table-plane "

@@ -44,7 +44,7 @@ from s2r_cli.evaluate.report import (
 )
 from s2r_cli.evaluate.trials import ScenePlanner, TrialSpec, plan_trials, sample_trial_scene
 from s2r_cli.experts.expert_set import load_expert_set
-from s2r_cli.policy.base import Policy
+from s2r_cli.policy.base import Policy, reads_object_poses
 from s2r_cli.policy.spec import (
     ENSEMBLE_SEPARATOR,
     PolicyResources,
@@ -55,7 +55,6 @@ from s2r_cli.policy.spec import (
 from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.rollout.camera_world import (
     object_source,
-    reads_object_poses,
     require_object_poses,
     with_objects,
 )

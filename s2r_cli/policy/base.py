@@ -97,3 +97,14 @@ class Policy(Protocol):
     def reset(self, context: EpisodeContext | None = None) -> None: ...
 
     def close(self) -> None: ...
+
+
+def reads_object_poses(metadata: Mapping[str, Any]) -> bool:
+    """Whether a policy (by its metadata) reads ``observation/object_poses/*``: it ``needs``
+    them (``scripted``, a served policy that says so), or its environment state holds them
+    (``lerobot:DIR`` trained with ``--env-state ...objects`` or ``...positions``)."""
+    needs = metadata.get("needs") or ()
+    if isinstance(needs, (list, tuple)) and "object_poses" in needs:
+        return True
+    env = metadata.get("env_state")
+    return isinstance(env, str) and any(p in env.split(",") for p in ("objects", "positions"))

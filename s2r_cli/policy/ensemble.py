@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from s2r_cli.errors import PolicyError, PoseError
 from s2r_cli.geometry.chunks import check_chunk
 from s2r_cli.policy import protocol
-from s2r_cli.policy.base import EpisodeContext, Policy
+from s2r_cli.policy.base import EpisodeContext, Policy, reads_object_poses
 
 F64 = NDArray[np.float64]
 
@@ -73,8 +73,6 @@ class EnsemblePolicy:
         metas = [m.metadata for m in self._members]
         sizes = {meta.get("chunk_size") for meta in metas}
         needs = sorted({str(n) for meta in metas for n in (meta.get("needs") or ())})
-        from s2r_cli.rollout.camera_world import reads_object_poses
-
         if any(reads_object_poses(meta) for meta in metas) and "object_poses" not in needs:
             needs.append("object_poses")
         self._metadata: dict[str, Any] = {

@@ -13,9 +13,6 @@ poses runs: :func:`check_objects` refuses it up front, before anything connects 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
-from typing import Any
-
 import numpy as np
 
 from s2r_cli.backends.base import Camera, RobotDriver, World
@@ -65,17 +62,6 @@ def require_object_poses(source: str | None, what: str) -> None:
     run has no source of them: an uncalibrated ``fr3``."""
     if source is None:
         raise RequestError(f"{what} reads object poses: {NO_CALIBRATION}")
-
-
-def reads_object_poses(metadata: Mapping[str, Any]) -> bool:
-    """Whether a policy (by its metadata) reads ``observation/object_poses/*``: it ``needs``
-    them (``scripted``, a served policy that says so), or its environment state holds them
-    (``lerobot:DIR`` trained with ``--env-state ...objects`` or ``...positions``)."""
-    needs = metadata.get("needs") or ()
-    if isinstance(needs, (list, tuple)) and "object_poses" in needs:
-        return True
-    env = metadata.get("env_state")
-    return isinstance(env, str) and any(p in env.split(",") for p in ("objects", "positions"))
 
 
 def measuring_plane(config: Config, backend: str) -> TablePlane:

@@ -17,7 +17,7 @@ from s2r_cli.geometry.chunks import check_chunk
 from s2r_cli.geometry.pose import quat_angle, quat_from_axis_angle
 from s2r_cli.policy.base import EpisodeContext
 from s2r_cli.policy.ensemble import EnsemblePolicy, mean_chunk
-from s2r_cli.policy.spec import PolicyResources, make_policy, parse_spec
+from s2r_cli.policy.spec import REGISTRY, PolicyResources, make_policy, parse_spec
 
 CTX = EpisodeContext("push_left_red", "push the red cube to the left")
 
@@ -138,9 +138,20 @@ def test_bad_ensemble_specs(text: str, message: str) -> None:
         parse_spec(text)
 
 
-def test_a_member_that_fails_to_build_closes_the_ones_built(tmp_path: Path) -> None:
-    with pytest.raises(InputError, match="needs an expert set"):
-        make_policy("ensemble:scripted+expert", PolicyResources())
+def test_a_member_that_fails_to_build_closes_the_ones_built(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    built: list[_Fixed] = []
+
+    def fixed(spec: object, res: object) -> _Fixed:
+        built.append(_Fixed(_chunk(np.random.default_rng(3))))
+        return built[-1]
+
+    with monkeypatch.context() as m:
+        m.setitem(REGISTRY, "scripted", fixed)
+        with pytest.raises(InputError, match="needs an expert set"):  # the real expert builder
+            make_policy("ensemble:scripted+expert", PolicyResources())
+    assert [p.closes for p in built] == [1]
     ens = make_policy("ensemble:scripted+scripted:noise=0.001,seed=2")
     assert ens.metadata["needs"] == ["object_poses"] and ens.metadata["chunk_size"] == 8
     ens.close()

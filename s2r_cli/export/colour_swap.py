@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from s2r_cli.errors import RequestError, choices
 from s2r_cli.export.episode import ExportEpisode
-from s2r_cli.tasks import ALL_TASKS, COLORS
+from s2r_cli.tasks import ALL_TASKS, COLORS, Task, find_task
 
 #: Largest chromaticity distance (L2 over ``rgb / sum``) of a pixel recoloured as a cube's: the
 #: lab's and sim's cube faces lie within 0.05 of their colour, the table 0.4 away.
@@ -71,11 +71,15 @@ def swap_colours(images: NDArray[np.uint8], a: RGB, b: RGB) -> NDArray[np.uint8]
     return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
+def _swapped(task: Task) -> Task:
+    return Task(task.direction, task.other_color)
+
+
 def _swapped_task_name(name: str) -> str:
-    task = next((t for t in ALL_TASKS if t.name == name), None)
+    task = find_task(name)
     if task is None:
         raise RequestError(f"{{colour_swap}}: unknown task {name!r}")
-    return f"push_{task.direction}_{task.other_color}"
+    return _swapped(task).name
 
 
 def _swapped_column(name: str) -> str:
@@ -95,7 +99,7 @@ def colour_swapped(episode: ExportEpisode, colours: Mapping[str, RGB]) -> Export
             f"{{colour_swap}}: episode {episode.episode_id} ({episode.source_path}): "
             f"instruction {episode.instruction!r} names none of the tasks"
         )
-    other = next(t for t in ALL_TASKS if t.name == _swapped_task_name(task.name))
+    other = _swapped(task)
     a, b = colours[COLORS[0]], colours[COLORS[1]]
     images = {cam: swap_colours(img, a, b) for cam, img in episode.images.items()}
     env_state = episode.env_state

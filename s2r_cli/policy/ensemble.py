@@ -1,9 +1,10 @@
 """``ensemble:A+B[+...]``: several chunk policies asked the same observation, their chunks averaged.
 
-Why: two vision ACTs of equal success rate on the lab succeed on nearly independent trials (most
-of their failures are pushes that miss the cube by a few millimetres, each policy its own way), so
-the mean of their chunks can be better than either. This is the plain checkpoint ensemble: no
-weights, every member sees every observation and is reset with every episode.
+Why: two vision ACTs of equal success rate on the lab succeed on nearly independent trials, so
+the mean of their chunks might be better than either. This is the plain checkpoint ensemble: no
+weights, every member sees every observation and is reset with every episode. (Measured on the
+lab's validation seed, docs/results.md run 10: two vision checkpoints averaged scored no better
+than the better one alone; averaging does not fix a policy that picks the wrong cube.)
 
 Combining an action ``(dx, dy, dz, qx, qy, qz, qw, g)`` over the members:
 

@@ -144,7 +144,7 @@ def export_lerobot(
       s2r export-lerobot -i runs/lab_01 -o datasets/lab_crop --repo-id local/lab_crop \\
         --crop workspace --image-size 48x192 --env-state task,time --image-storage images
 
-      s2r export-lerobot -i experts_img -o datasets/sim_swap --repo-id local/sim_swap \
+      s2r export-lerobot -i experts_img -o datasets/sim_swap --repo-id local/sim_swap \\
         --crop workspace --image-size 32x128 --env-state task,time --colour-swap
 
       s2r export-lerobot -i experts_img -o datasets/sim_state --repo-id local/sim_state \\

@@ -6,8 +6,9 @@ A trial is one of
 - ``success``;
 - ``wrong_cube``: the target cube moved less than the success distance and the *other* cube
   moved more than ``tasks.other_cube_max_motion_m`` (1 cm): the policy pushed the wrong one;
-- ``miss``: the target cube moved too little and the other stayed put;
-- ``other_failure``: anything else (a cube off the table, a refused chunk, an aborted trial).
+- ``miss``: neither cube moved (the target less than 1 cm, the same bound, the other not);
+- ``other_failure``: anything else (the target pushed short or sideways, a cube off the table,
+  a refused chunk, an aborted trial).
 
 The kind is read from the reason ``judge_success`` wrote into the session index (``"...; the
 blue cube moved 11.8 cm instead"`` marks a wrong cube), so no bag is opened. Example::
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -29,6 +31,10 @@ from s2r_cli.metrics.stats import wilson_interval
 from s2r_cli.storage.session import EpisodeEntry, Session
 
 KINDS = ("success", "wrong_cube", "miss", "other_failure")
+#: a cube that moved less than this did not move (tasks.other_cube_max_motion_m, in cm)
+STILL_CM = 1.0
+#: the target's motion along its direction in judge_success's reason for a short push
+_SHORT = re.compile(r"cube moved (-?\d+(?:\.\d+)?) cm \w+, needs ")
 
 
 def trial_kind(entry: EpisodeEntry) -> str:
@@ -37,7 +43,8 @@ def trial_kind(entry: EpisodeEntry) -> str:
         return "success"
     if entry.status == "failure" and " cm instead" in entry.reason:
         return "wrong_cube"
-    if entry.status == "failure" and ", needs " in entry.reason:
+    short = _SHORT.search(entry.reason) if entry.status == "failure" else None
+    if short is not None and abs(float(short.group(1))) < STILL_CM:
         return "miss"
     return "other_failure"
 

@@ -52,7 +52,8 @@ CASES = [
     (0.0, 0.05, "wrong_cube"),
     (0.03, 0.02, "wrong_cube"),
     (0.0, 0.0, "miss"),
-    (0.03, 0.005, "miss"),
+    (0.005, 0.005, "miss"),
+    (0.03, 0.005, "other_failure"),
 ]
 
 
@@ -91,10 +92,10 @@ def test_each_trial_gets_the_kind_of_its_judged_outcome(session: Path) -> None:
     summary = tk.session_summary(session)
     kinds = [t["kind"] for t in summary["trials"]]
     assert kinds == [k for *_, k in CASES] + ["other_failure"]
-    assert summary["kinds"] == {"success": 1, "wrong_cube": 2, "miss": 2, "other_failure": 1}
-    assert summary["successes"] == 1 and summary["n"] == 6
+    assert summary["kinds"] == {"success": 1, "wrong_cube": 2, "miss": 2, "other_failure": 2}
+    assert summary["successes"] == 1 and summary["n"] == 7
     low, high = summary["ci95"]
-    assert 0.0 < low < 1 / 6 < high < 1.0
+    assert 0.0 < low < 1 / 7 < high < 1.0
 
 
 def test_the_command_writes_every_session_under_its_policy_and_seed(
@@ -107,7 +108,7 @@ def test_the_command_writes_every_session_under_its_policy_and_seed(
     assert doc["world"] == "lab"
     assert set(doc["policies"]["pol"]) == {"7", "23"}
     assert doc["policies"]["pol"]["23"]["kinds"]["wrong_cube"] == 2
-    assert "seed 7: 1/6 (wrong cube 2)" in capsys.readouterr().out
+    assert "seed 7: 1/7 (wrong cube 2)" in capsys.readouterr().out
 
 
 def test_a_session_spec_without_its_seed_is_refused(session: Path, tmp_path: Path) -> None:

@@ -10,9 +10,10 @@ from types import ModuleType
 
 import numpy as np
 import pytest
+from sessions import mark_episode
 
 from s2r_cli.config import Config
-from s2r_cli.storage.session import EpisodeEntry, Session
+from s2r_cli.storage.session import Session
 from s2r_cli.tasks import ALL_TASKS, SuccessResult, Task, judge_success, sample_scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,26 +66,12 @@ def session(tmp_path: Path) -> Path:
     )
     for i, (target_m, other_m, _) in enumerate(CASES):
         task, verdict = _verdict(i, target_m, other_m)
-        s.put(
-            EpisodeEntry(
-                episode_id=i,
-                task=task.name,
-                instruction=task.instruction,
-                bag=None,
-                status="success" if verdict.success else "failure",
-                reason=verdict.reason,
-            )
-        )
-    s.put(
-        EpisodeEntry(
-            episode_id=len(CASES),
-            task=ALL_TASKS[0].name,
-            instruction=ALL_TASKS[0].instruction,
-            bag=None,
-            status="aborted",
-            reason="policy server stopped answering",
-        )
-    )
+        status = "success" if verdict.success else "failure"
+        mark_episode(s, i, status, task=task.name, instruction=task.instruction, bag=None,
+                     reason=verdict.reason)  # fmt: skip
+    first = ALL_TASKS[0]
+    mark_episode(s, len(CASES), "aborted", task=first.name, instruction=first.instruction,
+                 bag=None, reason="policy server stopped answering")  # fmt: skip
     return folder
 
 

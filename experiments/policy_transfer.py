@@ -5,6 +5,8 @@ Stages, each a subprocess of s2r's own CLI or of ``lerobot-train`` (no training 
 1. ``experts_train``   generate-experts --images (sim), the training scenes
    ``experts_state``   generate-experts without images, more episodes for the state policy
    ``experts_eval``    generate-experts on another seed: the held-out scenes of ``--policy expert``
+   ``experts_extra``   with ``--extra-sim-experts-per-task``: more sim scenes (seed + 5000), for
+                       the sim and co-trained vision datasets only (not replayed on the lab)
 2. ``replay_lab``      replay the training experts on the lab (the real dataset)
 3. ``export_*``        export-lerobot: sim state (``--env-state task,objects,time --no-images``), lab
                        vision (``--env-state task,time``), sim vision, co-train (sim, then --resume
@@ -462,6 +464,13 @@ def main(argv: list[str] | None = None) -> int:
         "randomized row); '' = none",
     )
     p.add_argument(
+        "--extra-sim-experts-per-task",
+        type=int,
+        default=0,
+        help="more randomized sim experts with images (seed --seed + 5000, not replayed on the "
+        "lab), appended to the sim and co-trained vision datasets: more distinct scenes",
+    )
+    p.add_argument(
         "--vision-rollouts-per-task",
         type=int,
         default=0,
@@ -561,6 +570,15 @@ def main(argv: list[str] | None = None) -> int:
             "--out", str(out / "experts_train"), "--workers", str(args.lab_sessions),
             *randomize, *cam),
     )  # fmt: skip
+    extra_experts: list[Path] = []  # sim scenes of their own (run 11): sim datasets only, last
+    if sim_rows and args.extra_sim_experts_per_task:
+        extra_experts = [out / "experts_extra"]
+        run.stage(
+            "experts_extra",
+            s2r("generate-experts", "-n", str(args.extra_sim_experts_per_task), "--images",
+                "--seed", str(args.seed + 5000), "--resume", "--out", str(extra_experts[0]),
+                "--workers", str(args.lab_sessions), *randomize, *cam),
+        )  # fmt: skip
     if "state_sim" in args.rows:
         run.stage(
             "experts_state",
@@ -646,7 +664,7 @@ def main(argv: list[str] | None = None) -> int:
             "export_sim_vision",
             *(s2r("export-lerobot", "--source", str(source), "--out", str(ds / "sim_vision"),
                   "--repo-id", "local/sim_vision", *vision)
-              for source in (out / "experts_train", *vision_rollouts)),
+              for source in (out / "experts_train", *vision_rollouts, *extra_experts)),
         )  # fmt: skip
         train(run, args, "vision_sim", "sim_vision")
     if "vision_cotrain" in args.rows:
@@ -657,6 +675,7 @@ def main(argv: list[str] | None = None) -> int:
             *(s2r("export-lerobot", "--source", str(r), *cot, *vision) for r in vision_rollouts),
             *(s2r("export-lerobot", "--source", str(session), *cot, *vision)
               for session, _ in lab_sessions),
+            *(s2r("export-lerobot", "--source", str(e), *cot, *vision) for e in extra_experts),
         )  # fmt: skip
         train(run, args, "vision_cotrain", "cotrain_vision")
 

@@ -136,6 +136,24 @@ def test_no_vision_rollouts_without_a_dataset_to_put_them_in(tmp_path):
     assert not any(n.startswith("rollouts_vision") for n, _ in plan)  # vision_lab takes lab data
 
 
+def test_extra_sim_experts_are_scenes_of_their_own_last_in_the_sim_datasets(tmp_path):
+    args = ("--rows", "vision_sim,vision_cotrain,vision_lab", "--worlds", "sim,lab",
+            "--randomize", "physics,visual", "--seed", "3")  # fmt: skip
+    plan = dry_run(tmp_path / "run", *args, "--extra-sim-experts-per-task", "7")
+    extra = next(cmd for n, cmd in plan if n == "experts_extra")
+    assert extra[extra.index("-n") + 1] == "7" and "--images" in extra
+    assert extra[extra.index("--seed") + 1] == "5003"  # not the replayed experts' scenes
+    assert extra[extra.index("--randomize") + 1] == "physics,visual"
+    extra_out = extra[extra.index("--out") + 1]
+    for stage in ("export_sim_vision", "export_cotrain_vision"):
+        sources = [c[c.index("--source") + 1] for n, c in plan if n == stage]
+        assert sources[-1] == extra_out and sources.count(extra_out) == 1
+    lab = [c[c.index("--source") + 1] for n, c in plan if n == "export_lab_vision"]
+    assert extra_out not in lab  # the lab row takes lab replays only
+    assert not any(c[c.index("--experts") + 1] == extra_out for n, c in plan if n == "replay_lab")
+    assert "experts_extra" not in [n for n, _ in dry_run(tmp_path / "plain", *args)]
+
+
 def test_lab_replays_split_into_sessions_run_at_once_and_exported_into_one_dataset(tmp_path):
     plan = dry_run(
         tmp_path / "run", "--rows", "vision_lab", "--worlds", "lab", "--experts-per-task", "3",

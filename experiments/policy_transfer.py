@@ -467,8 +467,9 @@ def main(argv: list[str] | None = None) -> int:
         "--extra-sim-experts-per-task",
         type=int,
         default=0,
-        help="more randomized sim experts with images (seed --seed + 5000, not replayed on the "
-        "lab), appended to the sim and co-trained vision datasets: more distinct scenes",
+        help="more sim experts with images, drawn like the training experts (--randomize) on "
+        "seed --seed + 5000, not replayed on the lab, appended to the sim and co-trained vision "
+        "datasets: more distinct scenes",
     )
     p.add_argument(
         "--vision-rollouts-per-task",

@@ -27,12 +27,13 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from s2r_cli.config import Config
 from s2r_cli.metrics.stats import wilson_interval
 from s2r_cli.storage.session import EpisodeEntry, Session
 
 KINDS = ("success", "wrong_cube", "miss", "other_failure")
-#: a cube that moved less than this did not move (tasks.other_cube_max_motion_m, in cm)
-STILL_CM = 1.0
+#: a cube that moved less than this did not move: the success rule's bound for the other cube
+STILL_CM = 100 * Config().tasks.other_cube_max_motion_m
 #: the target's motion along its direction in judge_success's reason for a short push
 _SHORT = re.compile(r"cube moved (-?\d+(?:\.\d+)?) cm \w+, needs ")
 

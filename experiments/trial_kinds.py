@@ -52,7 +52,7 @@ def trial_kind(entry: EpisodeEntry) -> str:
 
 def session_summary(path: Path) -> dict[str, Any]:
     """Successes, Wilson 95 % interval, kinds and every trial of the session folder ``path``."""
-    entries = list(Session.open(path).entries.values())
+    entries = Session.open(path).entries
     trials = [
         {
             "episode_id": e.episode_id,
@@ -61,7 +61,7 @@ def session_summary(path: Path) -> dict[str, Any]:
             "reason": e.reason,
             "kind": trial_kind(e),
         }
-        for e in sorted(entries, key=lambda e: e.episode_id)
+        for e in (entries[i] for i in sorted(entries))
     ]
     kinds = Counter(t["kind"] for t in trials)
     successes = kinds["success"]
@@ -90,7 +90,9 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     doc: dict[str, Any] = {}
     for note in args.note:
-        key, _, text = note.partition("=")
+        key, eq, text = note.partition("=")
+        if not key or not eq:
+            p.error(f"--note {note!r}: expected KEY=TEXT")
         doc[key] = text
     policies: dict[str, dict[str, Any]] = {}
     for spec in args.session:

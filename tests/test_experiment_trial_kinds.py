@@ -98,7 +98,9 @@ def test_the_command_writes_every_session_under_its_policy_and_seed(
     assert "seed 7: 1/7 (wrong cube 2)" in capsys.readouterr().out
 
 
-def test_a_session_without_its_seed_or_a_note_without_its_key_is_refused(session: Path, tmp_path: Path) -> None:
+def test_a_session_without_its_seed_or_a_note_without_its_key_is_refused(
+    session: Path, tmp_path: Path
+) -> None:
     with pytest.raises(SystemExit):
         tk.main(["--session", f"pol={session}", "--out", str(tmp_path / "x.json")])
     with pytest.raises(SystemExit):

@@ -6,8 +6,11 @@ Stages, each a subprocess of s2r's own CLI or of ``lerobot-train`` (no training 
    ``experts_state``   generate-experts without images, more episodes for the state policy
    ``experts_eval``    generate-experts on another seed: the held-out scenes of ``--policy expert``
    ``experts_extra``   with ``--extra-sim-experts-per-task``: more sim scenes (seed + 5000), for
-                       the sim and co-trained vision datasets only (not replayed on the lab)
+                       the sim and co-trained vision datasets (replayed on the lab only with
+                       ``--replay-extra-experts``)
 2. ``replay_lab``      replay the training experts on the lab (the real dataset)
+   ``replay_lab_extra`` with ``--replay-extra-experts``: the extra experts on the lab too, for
+                       the lab and co-trained datasets (more lab scenes)
 3. ``export_*``        export-lerobot: sim state (``--env-state task,objects,time --no-images``), lab
                        vision (``--env-state task,time``), sim vision, co-train (sim, then --resume
                        with the lab session)
@@ -163,18 +166,22 @@ class Runner:
         self.finish(name, commands, t0)
 
 
-def replay_sessions(out: Path, args: argparse.Namespace) -> list[tuple[Path, str]]:
-    """The lab replay sessions and their ``--episodes``: ``OUT/replay_lab`` with every episode,
-    or with ``--lab-sessions N`` N sessions ``OUT/replay_lab_I`` of contiguous id ranges, run at
-    once (one process per core; the lab's clock makes each the same as alone)."""
+def replay_sessions(
+    out: Path, args: argparse.Namespace, name: str = "replay_lab", per_task: int | None = None
+) -> list[tuple[Path, str]]:
+    """The lab replay sessions and their ``--episodes``: ``OUT/NAME`` with every episode, or
+    with ``--lab-sessions N`` N sessions ``OUT/NAME_I`` of contiguous id ranges, run at once
+    (one process per core; the lab's clock makes each the same as alone). ``per_task``: the
+    experts' ``generate-experts -n`` (default ``--experts-per-task``)."""
     if args.lab_sessions == 1:
-        return [(out / "replay_lab", args.lab_episodes)]
+        return [(out / name, args.lab_episodes)]
     if args.lab_episodes != "all":
         raise SystemExit("--lab-sessions > 1 splits every episode: leave --lab-episodes all")
-    total = 4 * args.experts_per_task  # generate-experts -n is per task, ids 0..total-1
+    per_task = args.experts_per_task if per_task is None else per_task
+    total = 4 * per_task  # generate-experts -n is per task, ids 0..total-1
     bounds = [round(i * total / args.lab_sessions) for i in range(args.lab_sessions + 1)]
     return [
-        (out / f"replay_lab_{i}", f"{a}-{b - 1}")
+        (out / f"{name}_{i}", f"{a}-{b - 1}")
         for i, (a, b) in enumerate(itertools.pairwise(bounds))
         if b > a
     ]
@@ -468,8 +475,15 @@ def main(argv: list[str] | None = None) -> int:
         type=int,
         default=0,
         help="more sim experts with images, drawn like the training experts (--randomize) on "
-        "seed --seed + 5000, not replayed on the lab, appended to the sim and co-trained vision "
-        "datasets: more distinct scenes",
+        "seed --seed + 5000, appended to the sim and co-trained vision datasets: more distinct "
+        "scenes (not replayed on the lab, unless --replay-extra-experts)",
+    )
+    p.add_argument(
+        "--replay-extra-experts",
+        action="store_true",
+        help="also replay the --extra-sim-experts-per-task experts on the lab (stage "
+        "replay_lab_extra, --lab-sessions at once), appended last to the lab and co-trained "
+        "vision datasets: more lab scenes",
     )
     p.add_argument(
         "--vision-rollouts-per-task",
@@ -543,6 +557,10 @@ def main(argv: list[str] | None = None) -> int:
     if bad:
         p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")
     inits = [spec.partition("=") for spec in args.init]
+    if args.replay_extra_experts and not args.extra_sim_experts_per_task:
+        p.error(
+            "--replay-extra-experts replays the extra experts: give --extra-sim-experts-per-task"
+        )
     if any(row not in args.rows or not path for row, _, path in inits):  # else never trained
         p.error(f"--init: expected ROW=CHECKPOINT with ROW one of --rows: {', '.join(args.rows)}")
     args.init = {row: path for row, _, path in inits}
@@ -571,12 +589,14 @@ def main(argv: list[str] | None = None) -> int:
             "--out", str(out / "experts_train"), "--workers", str(args.lab_sessions),
             *randomize, *cam),
     )  # fmt: skip
-    extra_experts: list[Path] = []  # sim scenes of their own (run 11): sim datasets only, last
-    if sim_rows and args.extra_sim_experts_per_task:
+    lab_rows = [r for r in args.rows if r in ("vision_lab", "vision_cotrain")]
+    replay_extra = bool(lab_rows) and args.replay_extra_experts
+    extra_experts: list[Path] = []  # sim scenes of their own (run 11): the sim datasets, last
+    if (sim_rows or replay_extra) and args.extra_sim_experts_per_task:
         extra_experts = [out / "experts_extra"]
         run.stage(
             "experts_extra",
-            s2r("generate-experts", "-n", str(args.extra_sim_experts_per_task), "--images",
+            s2r("generate-experts", "-n", str(args.extra_sim_experts_per_task), *images,
                 "--seed", str(args.seed + 5000), "--resume", "--out", str(extra_experts[0]),
                 "--workers", str(args.lab_sessions), *randomize, *cam),
         )  # fmt: skip
@@ -631,18 +651,26 @@ def main(argv: list[str] | None = None) -> int:
     for name in early:
         evaluate(name)
 
-    lab_rows = [r for r in args.rows if r in ("vision_lab", "vision_cotrain")]
     lab_sessions = replay_sessions(out, args)
-    if lab_rows:
-        run.parallel_stage(
-            "replay_lab",
-            [
-                s2r("replay", "--experts", str(out / "experts_train"), "--backend", "lab",
-                    "--episodes", episodes, "--out", str(session), "--resume", *cam)
-                for session, episodes in lab_sessions
-            ],
-            retries=3,
-        )  # fmt: skip
+    extra_sessions: list[tuple[Path, str]] = []  # the extra experts' lab replays (run 12)
+    if replay_extra:
+        extra_sessions = replay_sessions(
+            out, args, "replay_lab_extra", args.extra_sim_experts_per_task
+        )
+    for stage, experts, sessions in (
+        ("replay_lab", out / "experts_train", lab_sessions),
+        ("replay_lab_extra", out / "experts_extra", extra_sessions),
+    ):
+        if lab_rows and sessions:
+            run.parallel_stage(
+                stage,
+                [
+                    s2r("replay", "--experts", str(experts), "--backend", "lab",
+                        "--episodes", episodes, "--out", str(session), "--resume", *cam)
+                    for session, episodes in sessions
+                ],
+                retries=3,
+            )  # fmt: skip
     vision = ["--env-state", args.vision_env, "--image-size", args.image_size,
               "--image-storage", args.image_storage, "--resume"]  # fmt: skip
     if args.crop != "none":
@@ -657,7 +685,7 @@ def main(argv: list[str] | None = None) -> int:
             "export_lab_vision",
             *(s2r("export-lerobot", "--source", str(session), "--out", str(ds / "lab_vision"),
                   "--repo-id", "local/lab_vision", *vision)
-              for session, _ in lab_sessions),
+              for session, _ in (*lab_sessions, *extra_sessions)),
         )  # fmt: skip
         train(run, args, "vision_lab", "lab_vision")
     if "vision_sim" in args.rows:
@@ -677,6 +705,8 @@ def main(argv: list[str] | None = None) -> int:
             *(s2r("export-lerobot", "--source", str(session), *cot, *vision)
               for session, _ in lab_sessions),
             *(s2r("export-lerobot", "--source", str(e), *cot, *vision) for e in extra_experts),
+            *(s2r("export-lerobot", "--source", str(session), *cot, *vision)
+              for session, _ in extra_sessions),
         )  # fmt: skip
         train(run, args, "vision_cotrain", "cotrain_vision")
 

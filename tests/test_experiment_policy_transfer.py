@@ -154,6 +154,40 @@ def test_extra_sim_experts_are_scenes_of_their_own_last_in_the_sim_datasets(tmp_
     assert "experts_extra" not in [n for n, _ in dry_run(tmp_path / "plain", *args)]
 
 
+def test_replayed_extra_experts_are_lab_scenes_last_in_the_lab_datasets(tmp_path):
+    args = ("--rows", "vision_cotrain,vision_lab", "--worlds", "lab", "--lab-sessions", "2",
+            "--extra-sim-experts-per-task", "7")  # fmt: skip
+    plan = dry_run(tmp_path / "run", *args, "--replay-extra-experts")
+    extra = next(cmd for n, cmd in plan if n == "experts_extra")
+    extra_out = extra[extra.index("--out") + 1]
+    replays = [cmd for n, cmd in plan if n == "replay_lab_extra"]
+    assert [c[c.index("--experts") + 1] for c in replays] == [extra_out, extra_out]
+    assert [c[c.index("--episodes") + 1] for c in replays] == ["0-13", "14-27"]  # 4 tasks x 7
+    sessions = [c[c.index("--out") + 1] for c in replays]
+    assert [Path(s).name for s in sessions] == ["replay_lab_extra_0", "replay_lab_extra_1"]
+    lab = [c[c.index("--source") + 1] for n, c in plan if n == "export_lab_vision"]
+    assert [Path(s).name for s in lab] == ["replay_lab_0", "replay_lab_1", *map(_name, sessions)]
+    cotrain = [c[c.index("--source") + 1] for n, c in plan if n == "export_cotrain_vision"]
+    assert cotrain[-3:] == [extra_out, *sessions]  # sim scenes, then their lab replays, last
+    names = [n for n, _ in plan]
+    assert (
+        names.index("replay_lab")
+        < names.index("replay_lab_extra")
+        < names.index("export_lab_vision")
+    )
+    assert "replay_lab_extra" not in [n for n, _ in dry_run(tmp_path / "plain", *args)]
+    lab_only = dry_run(tmp_path / "lab", "--rows", "vision_lab", "--worlds", "lab",
+                       "--extra-sim-experts-per-task", "7", "--replay-extra-experts")  # fmt: skip
+    made = next(cmd for n, cmd in lab_only if n == "experts_extra")
+    assert "--images" not in made  # the lab row takes the lab's own camera only
+    refused = planned(tmp_path / "bad", "--rows", "vision_lab", "--replay-extra-experts")
+    assert refused.returncode == 2 and "give --extra-sim-experts-per-task" in refused.stderr
+
+
+def _name(path: str) -> str:
+    return Path(path).name
+
+
 def test_lab_replays_split_into_sessions_run_at_once_and_exported_into_one_dataset(tmp_path):
     plan = dry_run(
         tmp_path / "run", "--rows", "vision_lab", "--worlds", "lab", "--experts-per-task", "3",

@@ -556,11 +556,11 @@ def main(argv: list[str] | None = None) -> int:
     bad = [r for r in args.rows if r not in ROWS]
     if bad:
         p.error(f"--rows: unknown {bad}; rows are {', '.join(ROWS)}")
-    inits = [spec.partition("=") for spec in args.init]
     if args.replay_extra_experts and not args.extra_sim_experts_per_task:
         p.error(
             "--replay-extra-experts replays the extra experts: give --extra-sim-experts-per-task"
         )
+    inits = [spec.partition("=") for spec in args.init]
     if any(row not in args.rows or not path for row, _, path in inits):  # else never trained
         p.error(f"--init: expected ROW=CHECKPOINT with ROW one of --rows: {', '.join(args.rows)}")
     args.init = {row: path for row, _, path in inits}

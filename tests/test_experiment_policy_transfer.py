@@ -166,7 +166,8 @@ def test_replayed_extra_experts_are_lab_scenes_last_in_the_lab_datasets(tmp_path
     sessions = [c[c.index("--out") + 1] for c in replays]
     assert [Path(s).name for s in sessions] == ["replay_lab_extra_0", "replay_lab_extra_1"]
     lab = [c[c.index("--source") + 1] for n, c in plan if n == "export_lab_vision"]
-    assert [Path(s).name for s in lab] == ["replay_lab_0", "replay_lab_1", *map(_name, sessions)]
+    assert [Path(s).name for s in lab[:2]] == ["replay_lab_0", "replay_lab_1"]
+    assert lab[2:] == sessions  # the extra lab scenes, last
     cotrain = [c[c.index("--source") + 1] for n, c in plan if n == "export_cotrain_vision"]
     assert cotrain[-3:] == [extra_out, *sessions]  # sim scenes, then their lab replays, last
     names = [n for n, _ in plan]
@@ -182,10 +183,6 @@ def test_replayed_extra_experts_are_lab_scenes_last_in_the_lab_datasets(tmp_path
     assert "--images" not in made  # the lab row takes the lab's own camera only
     refused = planned(tmp_path / "bad", "--rows", "vision_lab", "--replay-extra-experts")
     assert refused.returncode == 2 and "give --extra-sim-experts-per-task" in refused.stderr
-
-
-def _name(path: str) -> str:
-    return Path(path).name
 
 
 def test_lab_replays_split_into_sessions_run_at_once_and_exported_into_one_dataset(tmp_path):

@@ -4,10 +4,11 @@ and a repository that stands on its own (docs/ARCHITECTURE.md, "The tree")."""
 from __future__ import annotations
 
 import ast
-import importlib.util
 import re
 from pathlib import Path
 from types import ModuleType
+
+from scripts import load_script
 
 from s2r_cli.cli.app import command_names
 
@@ -186,11 +187,7 @@ def test_commands_reach_backends_and_rollouts_only_through_entry_points():
 
 
 def _doc_script(name: str) -> ModuleType:
-    spec = importlib.util.spec_from_file_location(name, REPO / "docs" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script(f"docs/{name}.py")
 
 
 def _tree_paths(block: str) -> set[str]:

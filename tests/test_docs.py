@@ -1,7 +1,8 @@
 """docs/cli.md is generated from --help; it must be current (run `make docs`)."""
 
-import importlib.util
 from pathlib import Path
+
+from scripts import load_script
 
 from s2r_cli.cli.app import command_names
 
@@ -9,10 +10,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_cli_reference_is_current():
-    spec = importlib.util.spec_from_file_location("gen_cli", ROOT / "docs" / "gen_cli.py")
-    assert spec is not None and spec.loader is not None
-    gen = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(gen)
+    gen = load_script("docs/gen_cli.py")
     assert (ROOT / "docs" / "cli.md").read_text() == gen.render(), (
         "docs/cli.md is stale: run `make docs`"
     )

@@ -7,15 +7,16 @@ would run is accepted by s2r's own parser.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import shlex
 import subprocess
 import sys
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 from lerobot_train import train_tiny_act
+from scripts import load_script
 from typer.testing import CliRunner
 
 from s2r_cli.cli.app import app
@@ -107,12 +108,7 @@ def test_the_vision_rows_take_the_crop_randomization_and_recovery_rollouts(tmp_p
 
 
 def test_the_ranking_family_counts_a_checkpoint_once(tmp_path):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("policy_transfer", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = _load_runner()
     order = ["act_state_sim", "act_state_sim_clip", "expert", "scripted_0.003"]
     pairs = module.ranking_pairs(tmp_path, order)
     names = [p.partition("=")[0] for p in pairs[1::2]]
@@ -257,12 +253,8 @@ def test_a_row_can_start_from_a_checkpoint(tmp_path):
     assert absent.returncode == 2 and "ROW one of --rows: vision_lab" in absent.stderr
 
 
-def _load_runner():
-    spec = importlib.util.spec_from_file_location("policy_transfer", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def _load_runner() -> ModuleType:
+    return load_script("experiments/policy_transfer.py")
 
 
 def test_asked_for_more_steps_a_finished_row_trains_on_from_its_last_checkpoint(

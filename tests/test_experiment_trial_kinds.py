@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
-from types import ModuleType
 
 import numpy as np
 import pytest
+from scripts import load_script
 from sessions import mark_episode
 
 from s2r_cli.config import Config
@@ -20,18 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CFG = Config()
 
 
-def _module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location(
-        "trial_kinds", ROOT / "experiments/trial_kinds.py"
-    )
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules["trial_kinds"] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-tk = _module()
+tk = load_script("experiments/trial_kinds.py")
 
 
 def _verdict(i: int, target_m: float, other_m: float) -> tuple[Task, SuccessResult]:

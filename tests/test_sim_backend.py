@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
+import functools
 import math
-import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+from scripts import load_script
 
 from s2r_cli.backends.base import RobotState
 from s2r_cli.backends.sim.backend import SimBackend
@@ -455,17 +454,10 @@ def test_same_inputs_give_identical_traces_whatever_ran_before(kin: FR3Kinematic
     np.testing.assert_array_equal(cubes_a, cubes_c)
 
 
+@functools.cache
 def _sim_bare() -> Any:
     """``bench/_sim_bare.py`` (the benchmarks' bare-PyBullet baselines; bench is no package)."""
-    if "_sim_bare" in sys.modules:
-        return sys.modules["_sim_bare"]
-    path = Path(__file__).resolve().parents[1] / "bench" / "_sim_bare.py"
-    spec = importlib.util.spec_from_file_location("_sim_bare", path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["_sim_bare"] = module  # dataclasses look their module up there
-    spec.loader.exec_module(module)
-    return module
+    return load_script("bench/_sim_bare.py")
 
 
 def test_replay_bare_reproduces_the_logged_motion_bit_for_bit(

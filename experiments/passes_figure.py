@@ -1,5 +1,5 @@
 """The co-trained vision row's lab success on the test seeds against passes over its data
-(docs/results.md, runs 8, 11, 12, 13): the figure behind "the data cannot grow unless the
+(docs/results.md, runs 8 and 11-14): the figure behind "the data cannot grow unless the
 training does".
 
 Each point is one checkpoint of one run, scored on the three test seeds (23, 41 with 40 trials,
@@ -39,7 +39,7 @@ RUNS = (
         "act_vision_cotrain_s", 29_080, (6000, 7000, 8000)),
     Run("run 11: 876 (+400 sim scenes)", "vision_more_scenes.json",
         "act_vision_cotrain_more_s", 54_680, (6000, 8000)),
-    Run("run 12: 1256 (+their 380 lab replays)", "vision_more_lab_scenes.json",
+    Run("runs 12-13: 1256 (+their 380 lab replays)", "vision_more_lab_scenes.json",
         "act_vision_cotrain_morelab_s", 79_000, (6000, 8000)),
 )  # fmt: skip
 

@@ -1,12 +1,13 @@
 """The co-trained vision row's lab success on the test seeds against passes over its data
-(docs/results.md, runs 8 and 11-14): the figure behind "the data cannot grow unless the
-training does".
+(docs/results.md, runs 8 and 11-14): does a larger set only need more passes?
 
 Each point is one checkpoint of one run, scored on the three test seeds (23, 41 with 40 trials,
 59: 80 lab trials), read from the committed per-trial JSON; its x is the samples it was trained
 on (steps x batch 32) over its dataset's frames. Wilson 95 % intervals. Example::
 
-    python experiments/passes_figure.py --out docs/results/passes.png --json docs/results/passes.json
+    python experiments/passes_figure.py --out docs/results/passes.png --json docs/results/passes.json \\
+        --protocol "runs 12-13: 1256 (+their 380 lab replays)=docs/results/vision_more_lab_scenes_16000.json:79000" \\
+        --protocol "run 14: run 8's 476, training seed 1=docs/results/vision_training_seed.json:29080"
 """
 
 from __future__ import annotations

@@ -41,7 +41,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from trial_kinds import session_summary
 
 from s2r_cli.metrics import wilson_interval
-from s2r_cli.storage.session import Session
+from s2r_cli.storage.session import FINISHED
 
 
 class Candidate(NamedTuple):
@@ -79,16 +79,16 @@ def evaluate_command(ev: Evaluation, out: Path, backend: str, extra: Sequence[st
     ]  # fmt: skip
 
 
-def finished_successes(folder: Path) -> tuple[int, int]:
-    """Successes and trials of a session ``s2r evaluate`` finished (refuses one with trials
-    still to redo: aborted, e.g. by the lab's real-time bound)."""
-    entries = list(Session.open(folder).entries.values())
-    unfinished = sum(not e.finished for e in entries)
-    if unfinished or not entries:
+def finished_summary(folder: Path) -> dict[str, Any]:
+    """``trial_kinds.session_summary`` of a session ``s2r evaluate`` finished (refuses one with
+    trials still to redo: aborted, e.g. by the lab's real-time bound)."""
+    summary = session_summary(folder)
+    unfinished = sum(t["status"] not in FINISHED for t in summary["trials"])
+    if unfinished or not summary["trials"]:
         raise SystemExit(
-            f"{folder}: {unfinished} of {len(entries)} trials unfinished; rerun to resume it"
+            f"{folder}: {unfinished} of {summary['n']} trials unfinished; rerun to resume it"
         )
-    return sum(e.status == "success" for e in entries), len(entries)
+    return summary
 
 
 def run_all(
@@ -108,8 +108,10 @@ def run_all(
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         for ev, rc in pool.map(one, evals):
             if rc != 0:
-                log = ev.folder(out).with_suffix(".log")
-                raise SystemExit(f"s2r evaluate exited {rc} for {ev.folder(out)}: see {log}")
+                folder = ev.folder(out)
+                raise SystemExit(
+                    f"s2r evaluate exited {rc} for {folder}: see {folder.with_suffix('.log')}"
+                )
             print(f"done: {ev.folder(out)}", flush=True)
 
 
@@ -160,16 +162,14 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
     out: Path = args.out
     val = [Evaluation(c, args.validation) for c in args.candidate]
     run_all(val, out, args.backend, extra, args.jobs)
-    scores = [finished_successes(ev.folder(out)) for ev in val]
-    chosen = args.candidate[choose([k for k, _ in scores])]
-    for ev, (k, n) in zip(val, scores, strict=True):
-        mark = "  <- chosen" if ev.candidate == chosen else ""
-        print(f"validation seed {ev.seed.seed}: {ev.candidate.name} {k}/{n}{mark}")
+    val_summaries = {ev.candidate.name: finished_summary(ev.folder(out)) for ev in val}
+    chosen = args.candidate[choose([s["successes"] for s in val_summaries.values()])]
+    for name, s in val_summaries.items():
+        mark = "  <- chosen" if name == chosen.name else ""
+        print(f"validation seed {args.validation.seed}: {name} {s['successes']}/{s['n']}{mark}")
     tests = [Evaluation(chosen, t) for t in args.test]
     run_all(tests, out, args.backend, extra, args.jobs)
-    for ev in tests:
-        finished_successes(ev.folder(out))
-    test_summaries = {str(ev.seed.seed): session_summary(ev.folder(out)) for ev in tests}
+    test_summaries = {str(ev.seed.seed): finished_summary(ev.folder(out)) for ev in tests}
     k = sum(s["successes"] for s in test_summaries.values())
     n = sum(s["n"] for s in test_summaries.values())
     pooled = wilson_interval(k, n)
@@ -181,7 +181,7 @@ def main(argv: Sequence[str] | None = None) -> dict[str, Any]:
         "candidates": [c._asdict() for c in args.candidate],
         "validation": {
             "seed": args.validation.seed,
-            "sessions": {ev.candidate.name: session_summary(ev.folder(out)) for ev in val},
+            "sessions": val_summaries,
         },
         "chosen": chosen.name,
         "test": {

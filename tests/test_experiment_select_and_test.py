@@ -56,8 +56,8 @@ def test_a_malformed_protocol_is_refused_before_any_evaluation(
 def test_validation_chooses_and_only_the_chosen_candidate_meets_the_test_seeds(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """Real ``s2r evaluate`` runs on sim: the exact scripted expert against one whose targets
-    are off by 3 cm (it misses the cubes), one trial per task on each seed."""
+    """Real ``s2r evaluate`` runs on sim: the exact scripted pusher against one with 3 cm of
+    Gaussian noise on every target (it misses the cubes), one trial per task on each seed."""
     out = tmp_path / "protocol"
     argv = ["--out", str(out), "--backend", "sim", "--jobs", "2",
             "--candidate", "good=scripted:noise=0",

@@ -14,7 +14,6 @@ from s2r_cli.config import Config
 from s2r_cli.storage.session import Session
 from s2r_cli.tasks import ALL_TASKS, SuccessResult, Task, judge_success, sample_scene
 
-ROOT = Path(__file__).resolve().parents[1]
 CFG = Config()
 
 

@@ -465,6 +465,13 @@ def main(argv: list[str] | None = None) -> int:
         "cubes' colours and the task's colour swapped",
     )
     p.add_argument(
+        "--target-colour",
+        choices=("red", "blue"),
+        help="export-lerobot --target-colour for the vision datasets: the cube to push shown in "
+        "this colour (images and task recoloured where the task names the other); lerobot:DIR "
+        "recolours the same way when it is evaluated",
+    )
+    p.add_argument(
         "--randomize",
         default="",
         help="generate-experts --randomize of the image experts (physics,visual: the sim-only "
@@ -677,6 +684,8 @@ def main(argv: list[str] | None = None) -> int:
         vision += ["--crop", args.crop]
     if args.colour_swap:
         vision += ["--colour-swap"]
+    if args.target_colour:
+        vision += ["--target-colour", args.target_colour]
     # recovery data with images: the noisy scripted pusher's rollouts on sim, as for the state row
     per_task = args.vision_rollouts_per_task if sim_rows else 0
     vision_rollouts = noisy_rollouts(run, args, cam, "vision", per_task, 3000)

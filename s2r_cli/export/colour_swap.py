@@ -8,9 +8,8 @@ to push; only the colour can. The actions stay as they are: the pushed cube is w
 
 What changes in the copy:
 
-* every camera image: a pixel whose chromaticity ``rgb / (r + g + b)`` lies within
-  :data:`CHROMA_TOLERANCE` of one cube's configured colour takes the other's, scaled channel by
-  channel (``rgb * rgb_other / rgb_cube``: the shading stays); table, robot and background stay;
+* every camera image: the two cubes' colours swap (:func:`s2r_cli.policy.recolour.swap_colours`:
+  by chromaticity, the shading kept; table, robot and background stay);
 * the instruction and task (the LeRobot ``task``) and the environment state: the task's one-hot
   and each object's columns (``red.x`` <-> ``blue.x``) swap places;
 * ``source_id``: ``<id>+swap``, so a resumed export knows which copies it wrote.
@@ -23,19 +22,12 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 
-import numpy as np
-from numpy.typing import NDArray
-
 from s2r_cli.errors import RequestError, choices
 from s2r_cli.export.episode import ExportEpisode
+from s2r_cli.policy.recolour import RGB, swap_colours
 from s2r_cli.tasks import ALL_TASKS, COLORS, Task, find_task
 
-#: Largest chromaticity distance (L2 over ``rgb / sum``) of a pixel recoloured as a cube's: the
-#: lab's and sim's cube faces lie within 0.05 of their colour, the table 0.4 away.
-CHROMA_TOLERANCE = 0.15
 SWAP_SUFFIX = "+swap"
-
-RGB = tuple[float, float, float]
 
 
 def cube_colours(cubes: Sequence[tuple[str, Sequence[float]]]) -> dict[str, RGB]:
@@ -53,22 +45,6 @@ def cube_colours(cubes: Sequence[tuple[str, Sequence[float]]]) -> dict[str, RGB]
                 "(the swap scales channel by channel)"
             )
     return colours
-
-
-def _chroma(rgb: NDArray[np.float64]) -> NDArray[np.float64]:
-    return rgb / np.maximum(rgb.sum(axis=-1, keepdims=True), 1e-9)
-
-
-def swap_colours(images: NDArray[np.uint8], a: RGB, b: RGB) -> NDArray[np.uint8]:
-    """``(..., 3)`` uint8 images with the pixels of colour ``a`` recoloured ``b`` and back."""
-    px = images.astype(np.float64)
-    out = px.copy()
-    ca, cb = np.asarray(a), np.asarray(b)
-    chroma = _chroma(px)
-    for src, dst in ((ca, cb), (cb, ca)):
-        mask = np.linalg.norm(chroma - _chroma(src), axis=-1) < CHROMA_TOLERANCE
-        out[mask] = px[mask] * (dst / src)
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
 
 
 def _swapped(task: Task) -> Task:
@@ -114,3 +90,21 @@ def colour_swapped(episode: ExportEpisode, colours: Mapping[str, RGB]) -> Export
         env_state=env_state,
         source_id=episode.source_id + SWAP_SUFFIX,
     )
+
+
+def with_target_colour(
+    episode: ExportEpisode, colours: Mapping[str, RGB], target_colour: str
+) -> ExportEpisode:
+    """``export-lerobot --target-colour``: the episode as the policy is to see it, the cube to
+    push in ``target_colour`` (:mod:`s2r_cli.policy.framing`). An episode whose task names the
+    other colour is replaced by its colour-swapped copy, under its own ``source_id`` (it is that
+    episode's one export); the others are returned as they are."""
+    task = next((t for t in ALL_TASKS if t.instruction == episode.instruction), None)
+    if task is None:
+        raise RequestError(
+            f"{{target_colour}}: episode {episode.episode_id} ({episode.source_path}): "
+            f"instruction {episode.instruction!r} names none of the tasks"
+        )
+    if task.color == target_colour:
+        return episode
+    return replace(colour_swapped(episode, colours), source_id=episode.source_id)

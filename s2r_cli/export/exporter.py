@@ -10,12 +10,17 @@ from __future__ import annotations
 import re
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
 from s2r_cli.errors import RequestError, choices
-from s2r_cli.export.colour_swap import SWAP_SUFFIX, colour_swapped, cube_colours
+from s2r_cli.export.colour_swap import (
+    SWAP_SUFFIX,
+    colour_swapped,
+    cube_colours,
+    with_target_colour,
+)
 from s2r_cli.export.config import ExportConfig
 from s2r_cli.export.lerobot_writer import (
     ExportEpisode,
@@ -31,6 +36,7 @@ from s2r_cli.policy.framing import FULL_FRAME, Framing, workspace_crop
 from s2r_cli.progress import Progress, ProgressFn, no_progress
 from s2r_cli.recording.topics import OBJECT_TOPICS
 from s2r_cli.storage.out_dir import OutMode, claim_out
+from s2r_cli.tasks import COLORS
 
 _REPO_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*/[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
@@ -65,7 +71,10 @@ class ExportRequest:
     (:mod:`s2r_cli.policy.framing`); ``workspace``: the one that frames the cubes' workspace
     through the camera the source was recorded with.
     ``colour_swap``: each episode also once with the cubes' colours and the task's colour
-    swapped (:mod:`s2r_cli.export.colour_swap`).
+    swapped (:mod:`s2r_cli.export.colour_swap`). ``target_colour``: instead, each episode whose
+    task names the other colour stored with the cubes' and the task's colours swapped, so that
+    the cube to push is always this colour; part of the framing (:mod:`s2r_cli.policy.framing`),
+    which ``lerobot:DIR`` applies at inference with the trial's task.
     ``export``: the ``export`` config section. Field names are the ``s2r
     export-lerobot`` parameters' (errors name them)."""
 
@@ -82,6 +91,7 @@ class ExportRequest:
     image_storage: str | None = None
     framing: Framing | Literal["workspace"] = FULL_FRAME
     colour_swap: bool = False
+    target_colour: str | None = None
     export: ExportConfig = field(default_factory=ExportConfig)
 
     def __post_init__(self) -> None:
@@ -105,6 +115,18 @@ class ExportRequest:
             )
         if self.colour_swap and not self.images:
             raise RequestError("{colour_swap}: there are no images to recolour (--no-images)")
+        if self.target_colour is not None:
+            if self.target_colour not in COLORS:
+                raise RequestError(
+                    f"{{target_colour}} {self.target_colour!r}: expected {choices(COLORS)}"
+                )
+            if not self.images:
+                raise RequestError("{target_colour}: there are no images to recolour (--no-images)")
+            if self.colour_swap:
+                raise RequestError(
+                    "{target_colour} and {colour_swap}: expected one of the two (the swap adds "
+                    "both colourings of every episode; the target colour keeps one)"
+                )
         if self.objects not in (None, *OBJECT_TOPICS):
             raise RequestError(
                 f"{{objects}} {self.objects!r}: expected {choices(tuple(OBJECT_TOPICS))}"
@@ -169,11 +191,18 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
     framing = (
         workspace_crop(src.recorded_config()) if request.framing == "workspace" else request.framing
     )
-    colours = (
+    recolour = request.colour_swap or request.target_colour is not None
+    all_colours = (
         cube_colours([(c.name, c.rgba) for c in src.recorded_config().scene.cubes])
-        if request.colour_swap
+        if recolour
         else None
     )
+    if request.target_colour is not None:
+        assert all_colours is not None
+        framing = replace(
+            framing, target_colour=request.target_colour, cube_rgb=tuple(all_colours.items())
+        )
+    colours = all_colours if request.colour_swap else None
     entries = src.episodes()
     skipped: list[SkippedEpisode] = []
     todo: list[SourceEpisode] = []
@@ -211,6 +240,9 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
     def load_all() -> Iterator[ExportEpisode]:
         for e in todo:
             episode = src.load(e)
+            if framing.target_colour is not None:
+                assert all_colours is not None
+                episode = with_target_colour(episode, all_colours, framing.target_colour)
             if episode.source_id not in done_ids:
                 yield episode
             if colours is not None and episode.source_id + SWAP_SUFFIX not in done_ids:

@@ -171,7 +171,7 @@ def _check_features(
     if images and have_framing != framing:
         raise ExportError(
             f"{out}: features differ: the dataset's images are {have_framing}, this run's "
-            f"{framing}; pass {{crop}} {have_framing.spec}"
+            f"{framing}; pass {have_framing.options}"
         )
 
 

@@ -1,4 +1,5 @@
-"""The policy image's framing: one crop of the camera image, shared by the export and ``lerobot:DIR``.
+"""The policy image's framing: how a camera image becomes the policy's, shared by the export and
+``lerobot:DIR``: a crop, and optionally the cubes recoloured by the task (below).
 
 On the default camera the table fills under half of the frame and a cube is about 10 px wide
 at 256x256, 4 px at 96x96. A policy image can instead be a crop of the region where the cubes
@@ -23,6 +24,18 @@ square. On the default camera the workspace spans the image's whole width (rows 
 so the crop drops the wall and the table's near edge: a cube gains vertical, not horizontal,
 pixels (docs/ARCHITECTURE.md, "Framing").
 
+**Recolouring by the task** (``export-lerobot --target-colour red``). The vision ACT's lab
+failures are nearly all about *which* cube: it pushes the other one, or descends between the two
+(docs/results.md, run 15). With a target colour, an image whose task names the other colour has
+the two cubes' colours swapped (:func:`s2r_cli.policy.recolour.swap_colours`), and the policy is
+told the task with the target colour (``push_left_blue`` is seen as ``push_left_red`` and an
+image where the cubes traded colours): the cube to push always looks the same, so the policy
+need not bind a colour word to a colour. The actions are not touched (the cube to push is
+where it was). ``lerobot:DIR`` does the same with the trial's task before the crop; the cubes'
+colours travel in the definition (``cube_rgb``), so inference needs no scene configuration. A
+real cell has what it reads: the camera image and the instruction's colour, and the cubes'
+colours, which its configuration names.
+
 Nothing here imports torch or lerobot.
 """
 
@@ -33,12 +46,14 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.errors import PolicyError, RequestError
+from s2r_cli.errors import PolicyError, RequestError, choices
+from s2r_cli.policy.recolour import RGB, swap_colours
+from s2r_cli.tasks import COLORS, Task
 
 if TYPE_CHECKING:
     from s2r_cli.config.sections import Config
@@ -55,11 +70,17 @@ WORKSPACE_PAD = 0.05
 
 @dataclass(frozen=True)
 class Framing:
-    """``crop``: ``(left, top, right, bottom)`` fractions of the image; ``None``: the full frame."""
+    """``crop``: ``(left, top, right, bottom)`` fractions of the image; ``None``: the full frame.
+    ``target_colour``: one of :data:`s2r_cli.tasks.COLORS`, the colour the cube to push is shown
+    in (``None``: the colours as recorded); ``cube_rgb``: then the cubes' ``(name, rgb)``, one
+    per colour of the tasks (rgb 0..1, every channel > 0)."""
 
     crop: tuple[float, float, float, float] | None = None
+    target_colour: str | None = None
+    cube_rgb: tuple[tuple[str, RGB], ...] = ()
 
     def __post_init__(self) -> None:
+        self._check_recolour()
         if self.crop is None:
             return
         box = tuple(float(v) for v in self.crop)
@@ -73,15 +94,74 @@ class Framing:
             )
         object.__setattr__(self, "crop", box)
 
+    def _check_recolour(self) -> None:
+        if self.target_colour is None:
+            if self.cube_rgb:
+                raise RequestError("framing: cube colours given without a target colour")
+            return
+        if self.target_colour not in COLORS:
+            raise RequestError(
+                f"{{target_colour}} {self.target_colour!r}: expected one of {choices(COLORS)}"
+            )
+        rgb = {str(name): tuple(float(v) for v in c) for name, c in self.cube_rgb}
+        if sorted(rgb) != sorted(COLORS) or len(self.cube_rgb) != len(COLORS):
+            raise RequestError(
+                f"{{target_colour}}: needs the cubes {choices(COLORS)} in scene.cubes, the "
+                f"source has {choices(rgb) if rgb else 'none'}"
+            )
+        for name, c in rgb.items():
+            if len(c) != 3 or not all(math.isfinite(v) and 0.0 < v <= 1.0 for v in c):
+                raise RequestError(
+                    f"{{target_colour}}: cube {name!r} rgb {list(c)}: expected 3 channels in "
+                    "(0, 1] (the recolouring scales channel by channel)"
+                )
+        ordered = tuple((name, rgb[name]) for name in COLORS)
+        object.__setattr__(self, "cube_rgb", ordered)
+
+    def task_seen(self, task: Task) -> Task:
+        """The task the policy is told: ``task`` with the target colour, if there is one."""
+        if self.target_colour is None:
+            return task
+        return Task(task.direction, self.target_colour)
+
+    def recolours(self, task: Task) -> bool:
+        """Whether an image of ``task`` has its cubes' colours swapped."""
+        return self.target_colour is not None and task.color != self.target_colour
+
+    def view(self, images: NDArray[np.uint8], task: Task | None) -> NDArray[np.uint8]:
+        """The policy images of ``(..., H, W, 3)`` camera images of ``task``: recoloured (see the
+        module docstring), then cropped. ``task`` may be ``None`` only without a target colour."""
+        if self.target_colour is not None:
+            if task is None:
+                raise PolicyError(
+                    f"{self}: the images are recoloured by the task; no task was given"
+                )
+            if self.recolours(task):
+                (_, a), (_, b) = self.cube_rgb
+                images = swap_colours(images, a, b)
+        return self.apply(images)
+
     @property
     def spec(self) -> str:
         """The ``--crop`` value that gives this framing: ``none`` or ``L,T,R,B``."""
         return "none" if self.crop is None else ",".join(f"{v:g}" for v in self.crop)
 
+    @property
+    def options(self) -> str:
+        """The export options that give this framing, e.g. ``{crop} none`` or ``{crop}
+        0,0.3,1,0.7 {target_colour} red`` (the CLI names the ``{...}`` placeholders)."""
+        text = f"{{crop}} {self.spec}"
+        if self.target_colour is not None:
+            text += f" {{target_colour}} {self.target_colour}"
+        return text
+
     def __str__(self) -> str:
-        return (
+        text = (
             "full frame" if self.crop is None else "crop " + ",".join(f"{v:.4g}" for v in self.crop)
         )
+        if self.target_colour is not None:
+            text += f", the cube to push shown {self.target_colour}"
+        return text
 
     def box_px(self, height: int, width: int) -> tuple[int, int, int, int]:
         """``(x0, y0, x1, y1)``: the crop's pixel bounds (``x1``, ``y1`` exclusive) in an image
@@ -106,7 +186,11 @@ class Framing:
         return np.ascontiguousarray(images[..., y0:y1, x0:x1, :])
 
     def to_json(self) -> dict[str, Any]:
-        return {"crop": None if self.crop is None else list(self.crop)}
+        doc: dict[str, Any] = {"crop": None if self.crop is None else list(self.crop)}
+        if self.target_colour is not None:
+            doc["target_colour"] = self.target_colour
+            doc["cube_rgb"] = {name: list(rgb) for name, rgb in self.cube_rgb}
+        return doc
 
     @classmethod
     def from_json(cls, doc: object, where: str) -> Framing:
@@ -120,8 +204,26 @@ class Framing:
             raise PolicyError(
                 f'{where}: framing {doc!r}: expected {{"crop": null}} or {{"crop": [L, T, R, B]}}'
             )
+        assert isinstance(doc, Mapping)
+        target = doc.get("target_colour")
+        rgb = doc.get("cube_rgb") or {}
+        if not (target is None or isinstance(target, str)) or not (
+            isinstance(rgb, Mapping)
+            and all(
+                isinstance(c, list) and all(isinstance(v, int | float) for v in c)
+                for c in rgb.values()
+            )
+        ):
+            raise PolicyError(
+                f'{where}: framing {doc!r}: expected "target_colour" a colour name and '
+                '"cube_rgb" {"red": [r, g, b], "blue": [r, g, b]}'
+            )
         try:
-            return cls(None if crop is None else (crop[0], crop[1], crop[2], crop[3]))
+            return cls(
+                None if crop is None else (crop[0], crop[1], crop[2], crop[3]),
+                target_colour=target,
+                cube_rgb=tuple((str(k), cast(RGB, tuple(c))) for k, c in rgb.items()),
+            )
         except RequestError as exc:
             raise PolicyError(f"{where}: {exc}") from None
 

@@ -15,8 +15,10 @@ Observation mapping: a visual feature ``observation.images.<name>`` is fed from
 ``observation/images/<name>`` if the request has it, and the policy's only visual feature (or
 ``observation.image``) from the main camera ``observation/image``; ``observation.state`` (8,)
 from ``observation/state`` (its quaternion in the export's hemisphere: ``state_rows``) and ``observation.joints`` (7,) from ``observation/joints`` (the
-features ``s2r export-lerobot`` writes). Each camera image is first cropped by the framing the
-training dataset was exported with (``export-lerobot --crop``: :mod:`s2r_cli.policy.framing`),
+features ``s2r export-lerobot`` writes). Each camera image is first recoloured and cropped by
+the framing the training dataset was exported with (``export-lerobot --target-colour``,
+``--crop``: :mod:`s2r_cli.policy.framing`; a recolouring framing also shows the policy its
+task with the target colour),
 then, if of another size than the policy's, resized (bilinear). ``observation.environment_state`` (ENV) is filled as ``s2r export-lerobot
 --env-state`` writes it (:mod:`s2r_cli.policy.env_state`): its size tells the layout (task 4,
 objects 7 per object of ``scene.cubes``, ..., ``time`` 1), the task comes from the episode
@@ -42,6 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.errors import PolicyError, S2RError
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext
 from s2r_cli.policy.env_state import (
@@ -52,6 +55,7 @@ from s2r_cli.policy.env_state import (
     state_rows,
 )
 from s2r_cli.policy.framing import FULL_FRAME, framing_of_checkpoint
+from s2r_cli.tasks import COLORS, Task, find_task
 
 log = logging.getLogger(__name__)
 
@@ -282,28 +286,43 @@ class LeRobotPolicy:
             f"{protocol.IMAGES_PREFIX}{key.removeprefix(prefix)!s}"
         )
 
+    def _task_of(self, obs: Mapping[str, Any]) -> Task:
+        name = self._task
+        if name is None:  # a client that never resets: the prompt names the task
+            name = EpisodeContext.from_prompt(str(obs.get(protocol.PROMPT_KEY, ""))).task
+        task = find_task(name)
+        if task is None:
+            raise PolicyError(f"lerobot:{self.folder}: unknown task {name!r}")
+        return task
+
     def _frame(self, obs: Mapping[str, Any]) -> dict[str, Any]:
         """The raw (numpy) observation LeRobot's inference path expects."""
         frame: dict[str, Any] = {}
+        recoloured = self._framing.target_colour is not None and self._visual
+        task = self._task_of(obs) if recoloured or self._env is not None else None
         for key in self._visual:
             frame[key] = np.array(
-                self._framing.apply(self._camera_for(key, obs)), dtype=np.uint8, copy=True
-            )  # cropped as the training images were; writable for torch
+                self._framing.view(self._camera_for(key, obs), task), dtype=np.uint8, copy=True
+            )  # recoloured and cropped as the training images were; writable for torch
         for key, request_key in self._state_inputs.items():
             value = np.asarray(obs[request_key], dtype=np.float64)
             if key == "observation.state":  # the export's quaternion hemisphere
                 value = state_rows(value[None, :7], value[None, 7])[0]
             frame[key] = value.astype(np.float32)
         if self._env is not None:
-            frame[ENV_STATE_KEY] = self._env_vector(obs)
+            assert task is not None
+            frame[ENV_STATE_KEY] = self._env_vector(obs, task)
         return frame
 
-    def _env_vector(self, obs: Mapping[str, Any]) -> NDArray[np.float32]:
+    def _env_vector(self, obs: Mapping[str, Any], task: Task) -> NDArray[np.float32]:
+        """The environment state of ``task``; with a recolouring framing, of the task the
+        policy is shown, with the two cubes' poses exchanged where their colours were (as
+        ``export-lerobot --target-colour`` stored it)."""
         assert self._env is not None
-        task = self._task
-        if task is None:  # a client that never resets: the prompt names the task
-            task = EpisodeContext.from_prompt(str(obs.get(protocol.PROMPT_KEY, ""))).task
         poses = protocol.object_poses_of(obs)
+        if self._visual and self._framing.recolours(task):
+            poses = _colours_exchanged(poses)
+        task = self._framing.task_seen(task) if self._visual else task
         if self._env.needs_poses and not poses:
             raise PolicyError(
                 f"lerobot:{self.folder}: {ENV_STATE_KEY} ({self._env}) needs the object poses "
@@ -311,7 +330,7 @@ class LeRobotPolicy:
                 "camera measures them ({objects} camera)"
             )
         try:
-            vec = self._env.vector(task, self._object_names, poses, self._actions_done)
+            vec = self._env.vector(task.name, self._object_names, poses, self._actions_done)
         except S2RError as exc:
             raise PolicyError(f"lerobot:{self.folder}: {exc}") from None
         return vec.astype(np.float32)
@@ -364,6 +383,21 @@ class LeRobotPolicy:
         actions = postprocess_actions(raw, f"lerobot:{self.folder}")
         self._actions_done += min(self._actions_per_request or len(actions), len(actions))
         return {"actions": actions}
+
+
+def _colours_exchanged(poses: Mapping[str, F64]) -> dict[str, F64]:
+    """``poses`` by object name with the red and blue cubes' entries exchanged."""
+    a, b = COLORS
+    out = dict(poses)
+    if a in poses:
+        out[b] = poses[a]
+    else:
+        out.pop(b, None)
+    if b in poses:
+        out[a] = poses[b]
+    else:
+        out.pop(a, None)
+    return out
 
 
 def _has_step(folder: Path, registry_name: str) -> bool:

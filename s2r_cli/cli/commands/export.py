@@ -113,6 +113,17 @@ def export_lerobot(
             "only the colour tells which cube to push.",
         ),
     ] = False,
+    target_colour: Annotated[
+        str | None,
+        typer.Option(
+            "--target-colour",
+            help="red or blue: show the cube to push in this colour. Each episode whose task "
+            "names the other colour is written with the cubes' colours swapped in the images "
+            "and in the task, actions unchanged; stored with the dataset, and lerobot:DIR "
+            "recolours the camera image by the trial's task the same way.",
+            show_default=False,
+        ),
+    ] = None,
     objects: Annotated[
         str | None,
         typer.Option(
@@ -147,6 +158,9 @@ def export_lerobot(
       s2r export-lerobot -i experts_img -o datasets/sim_swap --repo-id local/sim_swap \\
         --crop workspace --image-size 32x128 --env-state task,time --colour-swap
 
+      s2r export-lerobot -i runs/lab_01 -o datasets/lab_red --repo-id local/lab_red \\
+        --crop workspace --image-size 32x128 --env-state task,time --target-colour red
+
       s2r export-lerobot -i experts_img -o datasets/sim_state --repo-id local/sim_state \\
         --env-state task,objects --no-images
 
@@ -168,6 +182,7 @@ def export_lerobot(
         image_storage=image_storage,
         framing=parse_crop(crop),
         colour_swap=colour_swap,
+        target_colour=target_colour,
         export=cfg.export,
     )
     with progress_bars() as bars:

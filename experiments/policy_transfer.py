@@ -582,7 +582,10 @@ def main(argv: list[str] | None = None) -> int:
     out: Path = args.out
     run = Runner(out, args.dry_run, tuple(o for o in args.only.split(",") if o))
     cam = camera_set(args)
-    (out / "args.json").write_text(json.dumps({k: str(v) for k, v in vars(args).items()}, indent=1))
+    if not args.dry_run:  # a dry run writes nothing, not even the arguments it was given
+        (out / "args.json").write_text(
+            json.dumps({k: str(v) for k, v in vars(args).items()}, indent=1)
+        )
 
     # 1. experts (their images only where a sim vision dataset takes them: a lab replay
     # records the lab's own camera)

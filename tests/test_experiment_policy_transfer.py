@@ -107,6 +107,21 @@ def test_the_vision_rows_take_the_crop_randomization_and_recovery_rollouts(tmp_p
     assert not any(n.startswith("rollouts_state") for n in names)  # no state row asked for
 
 
+def test_the_target_colour_reaches_every_vision_export_and_a_dry_run_writes_nothing(tmp_path):
+    out = tmp_path / "run"
+    plan = dry_run(out, "--rows", "vision_lab,vision_cotrain", "--worlds", "lab",
+                   "--crop", "workspace", "--target-colour", "red")  # fmt: skip
+    exports = [cmd for n, cmd in plan if n.startswith("export_") and n.endswith("_vision")]
+    assert {n for n, _ in plan if n.startswith("export_")} >= {
+        "export_lab_vision",
+        "export_cotrain_vision",
+    }
+    assert exports and all(cmd[cmd.index("--target-colour") + 1] == "red" for cmd in exports)
+    assert not (out / "args.json").exists()
+    wrong = planned(out, "--rows", "vision_lab", "--target-colour", "green")
+    assert wrong.returncode == 2 and "invalid choice: 'green'" in wrong.stderr
+
+
 def test_the_ranking_family_counts_a_checkpoint_once(tmp_path):
     module = _load_runner()
     order = ["act_state_sim", "act_state_sim_clip", "expert", "scripted_0.003"]

@@ -21,7 +21,6 @@ from s2r_cli.export.colour_swap import with_target_colour
 from s2r_cli.export.episode import ExportEpisode
 from s2r_cli.policy.env_state import EnvStateSpec
 from s2r_cli.policy.framing import FULL_FRAME, Framing
-from s2r_cli.policy.lerobot_policy import _colours_exchanged
 from s2r_cli.policy.recolour import swap_colours
 from s2r_cli.tasks import ALL_TASKS, task_by_name
 
@@ -136,11 +135,15 @@ def test_an_episode_of_the_other_colour_is_stored_recoloured_under_its_own_id() 
     )
 
 
-def test_inference_exchanges_the_cubes_poses_with_their_colours() -> None:
+def test_the_cubes_poses_are_exchanged_with_their_colours() -> None:
+    framing = Framing(None, target_colour="red", cube_rgb=RGB)
     a, b = np.arange(7.0), -np.arange(7.0)
-    out = _colours_exchanged({"red": a, "blue": b, "mug": a})
+    blue_task, red_task = task_by_name("push_left_blue"), task_by_name("push_left_red")
+    out = framing.poses_seen({"red": a, "blue": b, "mug": a}, blue_task)
     assert out["red"] is b and out["blue"] is a and out["mug"] is a
-    assert _colours_exchanged({"red": a}) == {"blue": a}
+    assert framing.poses_seen({"red": a}, blue_task) == {"blue": a}
+    assert framing.poses_seen({"red": a, "blue": b}, red_task) == {"red": a, "blue": b}
+    assert FULL_FRAME.poses_seen({"red": a, "blue": b}, blue_task) == {"red": a, "blue": b}
 
 
 def _experts(tmp_path: Path, cli: CliRunner) -> Path:

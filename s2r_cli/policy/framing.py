@@ -52,6 +52,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.errors import PolicyError, RequestError, choices
+from s2r_cli.geometry.arrays import F64
 from s2r_cli.policy.recolour import RGB, swap_colours
 from s2r_cli.tasks import COLORS, Task
 
@@ -123,6 +124,20 @@ class Framing:
         if self.target_colour is None:
             return task
         return Task(task.direction, self.target_colour)
+
+    def poses_seen(self, poses: Mapping[str, F64], task: Task) -> dict[str, F64]:
+        """Object poses by name as the policy is given them for ``task``: where the image is
+        recoloured, the two cubes' entries exchanged with their colours."""
+        out = dict(poses)
+        if not self.recolours(task):
+            return out
+        a, b = COLORS
+        for name, other in ((a, b), (b, a)):
+            if other in poses:
+                out[name] = poses[other]
+            else:
+                out.pop(name, None)
+        return out
 
     def recolours(self, task: Task) -> bool:
         """Whether an image of ``task`` has its cubes' colours swapped."""

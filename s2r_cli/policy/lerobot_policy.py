@@ -44,7 +44,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from s2r_cli.errors import PolicyError, S2RError
-from s2r_cli.geometry.arrays import F64
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext
 from s2r_cli.policy.env_state import (
@@ -55,7 +54,7 @@ from s2r_cli.policy.env_state import (
     state_rows,
 )
 from s2r_cli.policy.framing import FULL_FRAME, framing_of_checkpoint
-from s2r_cli.tasks import COLORS, Task, find_task
+from s2r_cli.tasks import Task, find_task
 
 log = logging.getLogger(__name__)
 
@@ -319,10 +318,8 @@ class LeRobotPolicy:
         policy is shown, with the two cubes' poses exchanged where their colours were (as
         ``export-lerobot --target-colour`` stored it)."""
         assert self._env is not None
-        poses = protocol.object_poses_of(obs)
-        if self._visual and self._framing.recolours(task):
-            poses = _colours_exchanged(poses)
-        task = self._framing.task_seen(task) if self._visual else task
+        poses = self._framing.poses_seen(protocol.object_poses_of(obs), task)
+        task = self._framing.task_seen(task)
         if self._env.needs_poses and not poses:
             raise PolicyError(
                 f"lerobot:{self.folder}: {ENV_STATE_KEY} ({self._env}) needs the object poses "
@@ -383,21 +380,6 @@ class LeRobotPolicy:
         actions = postprocess_actions(raw, f"lerobot:{self.folder}")
         self._actions_done += min(self._actions_per_request or len(actions), len(actions))
         return {"actions": actions}
-
-
-def _colours_exchanged(poses: Mapping[str, F64]) -> dict[str, F64]:
-    """``poses`` by object name with the red and blue cubes' entries exchanged."""
-    a, b = COLORS
-    out = dict(poses)
-    if a in poses:
-        out[b] = poses[a]
-    else:
-        out.pop(b, None)
-    if b in poses:
-        out[a] = poses[b]
-    else:
-        out.pop(a, None)
-    return out
 
 
 def _has_step(folder: Path, registry_name: str) -> bool:

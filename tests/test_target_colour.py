@@ -230,3 +230,6 @@ def test_a_checkpoint_sees_the_trial_as_its_dataset_stored_it(tmp_path: Path) ->
         # the task it is told: push_left_red (the one-hot's first column), time 0
         np.testing.assert_array_equal(frame["observation.environment_state"], [1, 0, 0, 0, 0])
         assert policy.infer(obs)["actions"].shape == (8, 8)
+    policy.reset(EpisodeContext("push_up_green", "push the green cube up"))
+    with pytest.raises(PolicyError, match="unknown task 'push_up_green'; expected 'push_left_red'"):
+        policy._frame(obs)

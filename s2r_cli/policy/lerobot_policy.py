@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from s2r_cli.errors import PolicyError, S2RError
+from s2r_cli.errors import PolicyError, S2RError, choices
 from s2r_cli.policy import protocol
 from s2r_cli.policy.base import EpisodeContext
 from s2r_cli.policy.env_state import (
@@ -54,7 +54,7 @@ from s2r_cli.policy.env_state import (
     state_rows,
 )
 from s2r_cli.policy.framing import FULL_FRAME, framing_of_checkpoint
-from s2r_cli.tasks import Task, find_task
+from s2r_cli.tasks import TASK_NAMES, Task, find_task
 
 log = logging.getLogger(__name__)
 
@@ -291,7 +291,9 @@ class LeRobotPolicy:
             name = EpisodeContext.from_prompt(str(obs.get(protocol.PROMPT_KEY, ""))).task
         task = find_task(name)
         if task is None:
-            raise PolicyError(f"lerobot:{self.folder}: unknown task {name!r}")
+            raise PolicyError(
+                f"lerobot:{self.folder}: unknown task {name!r}; expected {choices(TASK_NAMES)}"
+            )
         return task
 
     def _frame(self, obs: Mapping[str, Any]) -> dict[str, Any]:

@@ -114,11 +114,11 @@ def test_json_round_trip_old_documents_and_bad_ones() -> None:
 
 
 def test_an_episode_of_the_other_colour_is_stored_recoloured_under_its_own_id() -> None:
-    colours = dict(RGB)
+    framing = Framing(None, target_colour="red", cube_rgb=RGB)
     red = _episode("push_right_red")
-    assert with_target_colour(red, colours, "red") is red
+    assert with_target_colour(red, framing) is red
     blue = _episode("push_right_blue")
-    seen = with_target_colour(blue, colours, "red")
+    seen = with_target_colour(blue, framing)
     assert seen.instruction == "push the red cube to the right"
     assert seen.source_id == "ep2"  # its one export: a resume knows it
     np.testing.assert_array_equal(seen.action, blue.action)

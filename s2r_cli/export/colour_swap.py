@@ -24,6 +24,7 @@ from dataclasses import replace
 
 from s2r_cli.errors import RequestError, choices
 from s2r_cli.export.episode import ExportEpisode
+from s2r_cli.policy.framing import Framing
 from s2r_cli.policy.recolour import RGB, swap_colours
 from s2r_cli.tasks import ALL_TASKS, COLORS, Task, find_task
 
@@ -67,15 +68,20 @@ def _swapped_column(name: str) -> str:
     return name
 
 
-def colour_swapped(episode: ExportEpisode, colours: Mapping[str, RGB]) -> ExportEpisode:
-    """The episode's colour-swapped copy (see the module doc)."""
+def _task_of(episode: ExportEpisode, option: str) -> Task:
+    """The task whose instruction the episode has (``option``: the request field that needs it)."""
     task = next((t for t in ALL_TASKS if t.instruction == episode.instruction), None)
     if task is None:
         raise RequestError(
-            f"{{colour_swap}}: episode {episode.episode_id} ({episode.source_path}): "
+            f"{{{option}}}: episode {episode.episode_id} ({episode.source_path}): "
             f"instruction {episode.instruction!r} names none of the tasks"
         )
-    other = _swapped(task)
+    return task
+
+
+def colour_swapped(episode: ExportEpisode, colours: Mapping[str, RGB]) -> ExportEpisode:
+    """The episode's colour-swapped copy (see the module doc)."""
+    other = _swapped(_task_of(episode, "colour_swap"))
     a, b = colours[COLORS[0]], colours[COLORS[1]]
     images = {cam: swap_colours(img, a, b) for cam, img in episode.images.items()}
     env_state = episode.env_state
@@ -92,19 +98,11 @@ def colour_swapped(episode: ExportEpisode, colours: Mapping[str, RGB]) -> Export
     )
 
 
-def with_target_colour(
-    episode: ExportEpisode, colours: Mapping[str, RGB], target_colour: str
-) -> ExportEpisode:
-    """``export-lerobot --target-colour``: the episode as the policy is to see it, the cube to
-    push in ``target_colour`` (:mod:`s2r_cli.policy.framing`). An episode whose task names the
-    other colour is replaced by its colour-swapped copy, under its own ``source_id`` (it is that
+def with_target_colour(episode: ExportEpisode, framing: Framing) -> ExportEpisode:
+    """``export-lerobot --target-colour``: the episode as ``framing`` (one with a target colour,
+    :mod:`s2r_cli.policy.framing`) shows it to the policy. An episode whose task the framing
+    recolours is replaced by its colour-swapped copy, under its own ``source_id`` (it is that
     episode's one export); the others are returned as they are."""
-    task = next((t for t in ALL_TASKS if t.instruction == episode.instruction), None)
-    if task is None:
-        raise RequestError(
-            f"{{target_colour}}: episode {episode.episode_id} ({episode.source_path}): "
-            f"instruction {episode.instruction!r} names none of the tasks"
-        )
-    if task.color == target_colour:
+    if not framing.recolours(_task_of(episode, "target_colour")):
         return episode
-    return replace(colour_swapped(episode, colours), source_id=episode.source_id)
+    return replace(colour_swapped(episode, dict(framing.cube_rgb)), source_id=episode.source_id)

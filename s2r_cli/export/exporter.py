@@ -195,10 +195,9 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
     all_colours = (
         cube_colours([(c.name, c.rgba) for c in src.recorded_config().scene.cubes])
         if recolour
-        else None
+        else {}
     )
     if request.target_colour is not None:
-        assert all_colours is not None
         framing = replace(
             framing, target_colour=request.target_colour, cube_rgb=tuple(all_colours.items())
         )
@@ -241,8 +240,7 @@ def export_lerobot(request: ExportRequest, progress: ProgressFn = no_progress) -
         for e in todo:
             episode = src.load(e)
             if framing.target_colour is not None:
-                assert all_colours is not None
-                episode = with_target_colour(episode, all_colours, framing.target_colour)
+                episode = with_target_colour(episode, framing)
             if episode.source_id not in done_ids:
                 yield episode
             if colours is not None and episode.source_id + SWAP_SUFFIX not in done_ids:

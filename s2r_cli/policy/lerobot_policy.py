@@ -299,8 +299,9 @@ class LeRobotPolicy:
     def _frame(self, obs: Mapping[str, Any]) -> dict[str, Any]:
         """The raw (numpy) observation LeRobot's inference path expects."""
         frame: dict[str, Any] = {}
-        recoloured = self._framing.target_colour is not None and self._visual
-        task = self._task_of(obs) if recoloured or self._env is not None else None
+        # a camera-less policy's framing is the full frame: no target colour
+        needs_task = self._framing.target_colour is not None or self._env is not None
+        task = self._task_of(obs) if needs_task else None
         for key in self._visual:
             frame[key] = np.array(
                 self._framing.view(self._camera_for(key, obs), task), dtype=np.uint8, copy=True
